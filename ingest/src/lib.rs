@@ -1,0 +1,1 @@
+//! TensorFlow-free RLDS (TFDS TFRecord) ingest into Spotlight shards.

@@ -1,0 +1,1 @@
+//! DINOv2 ViT backbones (module tree = checkpoint keys).

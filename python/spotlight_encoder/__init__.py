@@ -1,0 +1,1 @@
+"""Plain-PyTorch loader for Spotlight slot-encoder exports."""
