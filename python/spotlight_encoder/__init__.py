@@ -9,8 +9,9 @@
 
 from .config import FORMAT, FORMAT_VERSION, ExportError, ModelConfig
 from .encoder import Encoded, SlotModel
+from .export import load, read_config, save
 from .model import OCL, VIDEOSAUR, Numerics
 
 __all__ = [
-    "FORMAT", "FORMAT_VERSION", "ExportError", "ModelConfig", "Encoded", "SlotModel", "Numerics", "OCL", "VIDEOSAUR",
+    "load", "save", "read_config", "FORMAT", "FORMAT_VERSION", "ExportError", "ModelConfig", "Encoded", "SlotModel", "Numerics", "OCL", "VIDEOSAUR",
 ]
