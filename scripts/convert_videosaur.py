@@ -153,7 +153,7 @@ def main(argv=None) -> int:
     p.add_argument("--allocator-heads", type=int, default=4)
     p.add_argument("--backbone-heads", type=int, default=None, help="default embed_dim / 64 (DINOv2)")
     p.add_argument("--resolution", type=int, nargs=2, metavar=("H", "W"), help="default: decoder grid x patch")
-    p.add_argument("--interpolation", choices=("antialias", "offset"), default="antialias",
+    p.add_argument("--interpolation", choices=("antialias", "official", "bicubic"), default="antialias",
                    help="pos-embed resampling; videosaur used timm's antialiased rule")
     p.add_argument("--numerics", choices=("videosaur", "ocl"), default="videosaur")
     p.add_argument("--movi-normalization", action="store_true", help="mean = std = 0.5 instead of ImageNet")

@@ -25,8 +25,9 @@ class ExportError(ValueError):
 
 @dataclass
 class BackboneConfig:
-    """Frozen DINOv2 ViT (spec §1)."""
+    """Frozen backbone: DINOv2 ViT (spec §1), or the trainer's `color_patches` stand-in (CPU tests/demos)."""
 
+    kind: str = "dinov2"  # "dinov2" | "color_patches" (then only embed_dim = feature dim and patch_size matter)
     embed_dim: int = 768  # token width D (768 = ViT-B, 384 = ViT-S)
     depth: int = 12  # number of blocks; features = output of the last one, before the final norm
     num_heads: int = 12
@@ -34,7 +35,9 @@ class BackboneConfig:
     pos_grid: int = 37  # side of the stored position-embedding grid (37 for the 518-px release)
     num_register_tokens: int = 0
     layerscale: bool = True  # ls1/ls2 (DINOv2); False for DINO v1
-    interpolation: str = "antialias"  # pos-embed resampling: "antialias" (timm/videosaur) | "offset" (official)
+    # pos-embed resampling off the stored grid: "antialias" (timm/videosaur/_reg) | "official" (+0.1 offset,
+    # hub models without registers) | "bicubic" (HF transformers 4.57 Dinov2Model)
+    interpolation: str = "antialias"
     # "embedded": weights in encoder.safetensors under encoder.backbone.model.*; otherwise a path (relative to the
     # export dir) of a safetensors file with official DINOv2 key names, checked against `weights_sha256`.
     weights: str = "embedded"
@@ -122,8 +125,11 @@ class ModelConfig:
             raise ExportError("config: input.mean and input.std must have 3 entries")
         if self.decoder is not None and self.decoder.kind not in ("slot_mixer", "mlp"):
             raise ExportError(f"config: decoder.kind = {self.decoder.kind!r}; expected 'slot_mixer' or 'mlp'")
-        if self.backbone.interpolation not in ("antialias", "offset"):
-            raise ExportError(f"config: backbone.interpolation = {self.backbone.interpolation!r}")
+        if self.backbone.interpolation not in ("antialias", "official", "bicubic"):
+            raise ExportError(f"config: backbone.interpolation = {self.backbone.interpolation!r}; expected "
+                              "'antialias', 'official' or 'bicubic'")
+        if self.backbone.kind not in ("dinov2", "color_patches"):
+            raise ExportError(f"config: backbone.kind = {self.backbone.kind!r}; expected 'dinov2' or 'color_patches'")
         return self
 
 

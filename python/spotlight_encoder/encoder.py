@@ -10,6 +10,7 @@ from torch import nn
 
 from .config import ExportError, ModelConfig
 from .model import (
+    ColorPatches,
     Dinov2,
     FeatureEncoder,
     LatentProcessor,
@@ -36,7 +37,9 @@ def build_modules(cfg: ModelConfig, with_backbone: bool = True) -> dict:
     """The four top-level children of SlotModel, built from the config."""
     b, s = cfg.backbone, cfg.slots
     backbone = None
-    if with_backbone:
+    if with_backbone and b.kind == "color_patches":
+        backbone = ColorPatches(b.patch_size, b.embed_dim)
+    elif with_backbone:
         backbone = Dinov2(
             embed_dim=b.embed_dim, depth=b.depth, num_heads=b.num_heads, patch_size=b.patch_size,
             pos_grid=b.pos_grid, num_register_tokens=b.num_register_tokens, interpolation=b.interpolation,

@@ -128,15 +128,16 @@ class DinoBlock(nn.Module):
         return x
 
 
-INTERPOLATIONS = ("offset", "antialias")
+INTERPOLATIONS = ("official", "antialias", "bicubic")
 
 
 def interpolate_pos_embed(patch_pos: torch.Tensor, n_h: int, n_w: int, rule: str) -> torch.Tensor:
     """Resample a square (1, M*M, D) patch position table to (1, n_h*n_w, D) (spec §1.3).
 
-    rule "offset":    official DINOv2 without registers: bicubic, scale_factor=((n+0.1)/M), no antialias.
+    rule "official":  official DINOv2 without registers: bicubic, scale_factor=((n+0.1)/M), no antialias.
     rule "antialias": timm / videosaur / official `_reg`: bicubic, size=(n_h, n_w), antialias on.
-    Equal grids are returned unchanged under both rules (the resampling is the identity there).
+    rule "bicubic":   HF transformers 4.57 `Dinov2Model`: bicubic, size=(n_h, n_w), no antialias, no offset.
+    Equal grids are returned unchanged under every rule (the resampling is the identity there).
     """
     if rule not in INTERPOLATIONS:
         raise ValueError(f"interpolation = {rule!r}; expected one of {list(INTERPOLATIONS)}")
@@ -147,10 +148,10 @@ def interpolate_pos_embed(patch_pos: torch.Tensor, n_h: int, n_w: int, rule: str
     if (n_h, n_w) == (m, m):
         return patch_pos
     grid = patch_pos.float().reshape(1, m, m, d).permute(0, 3, 1, 2)
-    if rule == "offset":
+    if rule == "official":
         out = F.interpolate(grid, scale_factor=((n_h + 0.1) / m, (n_w + 0.1) / m), mode="bicubic", antialias=False)
     else:
-        out = F.interpolate(grid, size=(n_h, n_w), mode="bicubic", antialias=True)
+        out = F.interpolate(grid, size=(n_h, n_w), mode="bicubic", antialias=rule == "antialias")
     if out.shape[-2:] != (n_h, n_w):
         raise ValueError(f"pos_embed interpolation gave grid {tuple(out.shape[-2:])}, wanted {(n_h, n_w)}")
     return out.permute(0, 2, 3, 1).reshape(1, n_h * n_w, d).to(patch_pos.dtype)
@@ -172,7 +173,7 @@ class Dinov2(nn.Module):
     """DINOv2 ViT (official module tree). ViT-B/14: Dinov2(); ViT-S/14: Dinov2(embed_dim=384, num_heads=6).
 
     pos_grid: side M of the stored position table (37 for the released 518-px weights).
-    interpolation: "offset" | "antialias", see `interpolate_pos_embed`.
+    interpolation: "official" | "antialias" | "bicubic", see `interpolate_pos_embed`.
     final_norm / mask_token: include those parameters (official hub files have them, videosaur ones do not).
     layerscale: False for DINO v1 ViTs, which have no ls1/ls2.
     """
@@ -185,7 +186,7 @@ class Dinov2(nn.Module):
         patch_size: int = 14,
         pos_grid: int = 37,
         num_register_tokens: int = 0,
-        interpolation: str = "offset",
+        interpolation: str = "official",
         mlp_ratio: float = 4.0,
         layerscale: bool = True,
         final_norm: bool = False,
@@ -231,6 +232,24 @@ class Dinov2(nn.Module):
         first = 1 + self.num_register_tokens
         normed = self.norm(x)[:, first:] if self.norm is not None else None
         return BackboneOutput(features=x[:, first:], keys=keys[:, first:], cls=x[:, 0], normed=normed)
+
+
+class ColorPatches(nn.Module):
+    """The trainer's CPU-cheap stand-in backbone (pretrain/src/model/color_patches.rs): mean colour of each
+    patch through a fixed random Fourier map, sqrt(2/dim) * cos(rgb @ proj + phase). Its tokens are also its
+    "keys". proj (3, dim) and phase (dim) are stored in the export (the Rust side draws them from a PCG stream)."""
+
+    def __init__(self, patch_size: int, dim: int):
+        super().__init__()
+        self.patch_size = patch_size
+        self.proj = nn.Parameter(torch.zeros(3, dim))
+        self.phase = nn.Parameter(torch.zeros(dim))
+
+    def forward(self, pixels: torch.Tensor) -> BackboneOutput:
+        p = self.patch_size
+        tokens = F.avg_pool2d(pixels, p, p).flatten(2).transpose(1, 2)  # (N, h*w, 3), row-major
+        feats = torch.cos(tokens @ self.proj + self.phase) * math.sqrt(2.0 / self.phase.shape[0])
+        return BackboneOutput(features=feats, keys=feats, cls=feats.mean(dim=1))
 
 
 # ---------------------------------------------------------------------------------------------------------------
@@ -485,7 +504,7 @@ def temporal_similarity_loss(logits: torch.Tensor, keys: torch.Tensor, temperatu
 class FeatureEncoder(nn.Module):
     """`encoder.backbone.model` (optional: None when features come from a cache) + `encoder.output_transform`."""
 
-    def __init__(self, output_transform: TwoLayerMLP, backbone: Optional[Dinov2] = None):
+    def __init__(self, output_transform: TwoLayerMLP, backbone: Optional[nn.Module] = None):
         super().__init__()
         self.backbone = None
         if backbone is not None:

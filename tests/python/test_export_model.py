@@ -78,7 +78,7 @@ def hf_pair(registers: int, interpolation: str):
 
 def test_dinov2_matches_hf_at_native_grid():
     """At the stored grid nobody interpolates: block-N output (HF hidden_states[N]) and final norm equal ours."""
-    ours, hf = hf_pair(registers=0, interpolation="offset")
+    ours, hf = hf_pair(registers=0, interpolation="official")
     x = torch.randn(2, 3, 56, 56)
     keys = {}
     hook = hf.encoder.layer[-1].attention.attention.key.register_forward_hook(lambda m, i, o: keys.update(k=o))
@@ -110,12 +110,22 @@ def test_offset_interpolation_is_the_scaled_bicubic_kernel():
     it is NOT the same as size= (the test data shows a clear difference)."""
     pos = torch.randn(1, 37 * 37, 8)
     grid = pos.reshape(1, 37, 37, 8).permute(0, 3, 1, 2)
-    ours = M.interpolate_pos_embed(pos, 16, 20, "offset")
+    ours = M.interpolate_pos_embed(pos, 16, 20, "official")
     ref = torch._C._nn.upsample_bicubic2d(grid, [16, 20], False, (16 + 0.1) / 37, (20 + 0.1) / 37)
     assert max_err(ours, ref.permute(0, 2, 3, 1).reshape(1, 320, 8)) < 1e-6
     sized = F.interpolate(grid, size=(16, 20), mode="bicubic").permute(0, 2, 3, 1).reshape(1, 320, 8)
     assert max_err(ours, sized) > 1e-2
     assert torch.equal(M.interpolate_pos_embed(pos, 37, 37, "antialias"), pos)
+
+
+def test_bicubic_rule_matches_hf_dinov2_off_grid():
+    """HF transformers 4.57 `Dinov2Model` resamples with size= and no antialias: our "bicubic" rule."""
+    ours, hf = hf_pair(registers=0, interpolation="bicubic")
+    x = torch.randn(1, 3, 42, 70)
+    with torch.no_grad():
+        out = ours(x)
+        ref = hf(pixel_values=x, output_hidden_states=True)
+    assert max_err(out.features, ref.hidden_states[3][:, 1:]) < 2e-6
 
 
 # --- transformer pieces vs torch.nn ---------------------------------------------------------------------------
