@@ -42,6 +42,9 @@ class BackboneConfig:
     # export dir) of a safetensors file with official DINOv2 key names, checked against `weights_sha256`.
     weights: str = "embedded"
     weights_sha256: Optional[str] = None
+    # color_patches only: the Rust trainer redraws its map from (sigma, seed); Python uses the stored tensors.
+    color_sigma: float = 4.0
+    color_seed: int = 0
 
 
 @dataclass

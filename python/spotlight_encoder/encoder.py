@@ -25,6 +25,22 @@ from .model import (
 )
 
 
+def fit(x: torch.Tensor, h: int, w: int) -> torch.Tensor:
+    """(N, 3, h0, w0) in [0, 1] -> (N, 3, h, w), as pretrain/src/export/inputs.rs `fit`: square targets resize the
+    short side to h (bicubic, antialiased; the long side truncated like torchvision) and crop the centre
+    (videosaur's evaluation transform); other targets resize to exactly h x w. Results are clamped to [0, 1]."""
+    h0, w0 = x.shape[-2:]
+    if (h0, w0) == (h, w):
+        return x
+    if h != w:
+        return F.interpolate(x, size=(h, w), mode="bicubic", align_corners=False, antialias=True).clamp(0.0, 1.0)
+    th, tw = (h, int(h * w0 / h0)) if h0 <= w0 else (int(h * h0 / w0), h)
+    if (th, tw) != (h0, w0):
+        x = F.interpolate(x, size=(th, tw), mode="bicubic", align_corners=False, antialias=True)
+    top, left = (th - h) // 2, (tw - h) // 2
+    return x[..., top : top + h, left : left + h].clamp(0.0, 1.0)
+
+
 class Encoded(NamedTuple):
     """slots (B, T, K, Ds); masks (B, T, K, h, w) on the patch grid (decoder masks when the export has a decoder,
     else slot-attention masks; each sums to 1 over K)."""
@@ -85,8 +101,8 @@ class SlotModel(nn.Module):
         """images or clips -> normalised float (B, T, 3, H, W) at the configured resolution.
 
         Accepts (3,H,W), (B,3,H,W) = B single images, (B,T,3,H,W) = clips; channels-last (..., H, W, 3) too.
-        uint8 is scaled by 1/255, float is taken as [0, 1] RGB. Other sizes are resized like videosaur
-        (bicubic, clamped to [0, 1])."""
+        uint8 is scaled by 1/255, float is taken as [0, 1] RGB. Other sizes go through `fit` (the same rule as
+        `spotlight encode`)."""
         x = images
         if x.dim() < 3 or x.dim() > 5:
             raise ValueError(f"images must have 3 to 5 dims (…, 3, H, W), got shape {tuple(x.shape)}")
@@ -101,8 +117,7 @@ class SlotModel(nn.Module):
         b, t = x.shape[:2]
         x = x.flatten(0, 1)
         h, w = self.cfg.input.resolution
-        if tuple(x.shape[-2:]) != (h, w):
-            x = F.interpolate(x, size=(h, w), mode="bicubic", align_corners=False).clamp(0.0, 1.0)
+        x = fit(x, h, w)
         x = (x - self.mean) / self.std
         return x.view(b, t, 3, h, w)
 
