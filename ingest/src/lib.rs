@@ -10,6 +10,7 @@
 pub mod adapters;
 pub mod error;
 pub mod example;
+pub mod fixtures;
 pub mod tfds;
 pub mod tfrecord;
 
