@@ -1,0 +1,127 @@
+//! `spotlight eval slots`: FG-ARI, mBO and video FG-ARI of a checkpoint's decoder masks against
+//! ground-truth instance masks of held-out clips, next to two trivial baselines.
+use super::backbone::Backbone;
+use super::config::PretrainConfig;
+use super::error::{Result, TrainError};
+use super::{checkpoint, forward, io_dims, load_weights, make_source, rng};
+use crate::metrics::SlotMetrics;
+use crate::model::SlotModel;
+use rand::SeedableRng;
+use std::path::{Path, PathBuf};
+use tch::{Device, Kind, Tensor, nn};
+
+/// Seed of the slot noise used for evaluation and pictures (fixed so numbers are reproducible).
+pub const EVAL_NOISE_SEED: u64 = 0x5107;
+
+/// Evaluation request.
+#[derive(Debug, Clone)]
+pub struct EvalOptions {
+    /// Run directory (newest checkpoint) or a checkpoint directory.
+    pub checkpoint: PathBuf,
+    /// Override K (all slots share one Gaussian, so any K works).
+    pub num_slots: Option<i64>,
+    /// Held-out batches to score.
+    pub batches: usize,
+    pub device: Device,
+}
+
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EvalReport {
+    pub checkpoint: PathBuf,
+    pub step: u64,
+    pub num_slots: i64,
+    /// The trained model's decoder masks.
+    pub model: SlotMetrics,
+    /// Same architecture with its initial (untrained, seed-equal) weights.
+    pub untrained: SlotMetrics,
+    /// A fixed partition of the frame into K vertical stripes of equal width.
+    pub stripes: SlotMetrics,
+}
+
+/// Decoder masks (B, T, K, P) on a `grid` → per-pixel argmax labels (B·T·H·W) after a bilinear resize
+/// to `size` (model-spec §3.7: masks reshaped to the patch grid, bilinear to GT size, argmax over K).
+pub fn masks_to_labels(masks: &Tensor, grid: (i64, i64), size: (i64, i64)) -> Vec<u16> {
+    let s = masks.size();
+    let (b, t, k) = (s[0], s[1], s[2]);
+    let m = masks.to_kind(Kind::Float).to_device(Device::Cpu).reshape([b * t, k, grid.0, grid.1]);
+    let up = m.upsample_bilinear2d([size.0, size.1], false, None, None);
+    let idx = up.argmax(1, false).to_kind(Kind::Int64).flatten(0, -1);
+    Vec::<i64>::try_from(&idx).unwrap_or_default().into_iter().map(|v| v as u16).collect()
+}
+
+fn stripes(k: i64, t: usize, h: usize, w: usize) -> Vec<u16> {
+    let mut out = Vec::with_capacity(t * h * w);
+    for _ in 0..t {
+        for _ in 0..h {
+            out.extend((0..w).map(|x| ((x as i64 * k) / w as i64) as u16));
+        }
+    }
+    out
+}
+
+pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
+    let dir = checkpoint::resolve(&opts.checkpoint)?;
+    let ck = checkpoint::load(&dir)?;
+    let cfg: PretrainConfig = serde_json::from_value(ck.state["config"].clone()).map_err(|e| TrainError::ckpt(&dir, format!("config: {e}")))?;
+    let step = ck.state["step"].as_u64().unwrap_or(0);
+    let backbone = Backbone::new(&cfg.backbone, opts.device)?;
+    let (io, grid) = io_dims(&cfg, &backbone)?;
+    let build = |weights: Option<&Path>| -> Result<(nn::VarStore, SlotModel)> {
+        tch::manual_seed(cfg.seed as i64);
+        let mut vs = nn::VarStore::new(opts.device);
+        let model = SlotModel::new(&vs.root(), &cfg.model, io);
+        if weights.is_some() {
+            load_weights(&mut vs, &ck.model, &dir)?;
+        }
+        Ok((vs, model))
+    };
+    let (_vs, trained) = build(Some(&dir))?;
+    let (_vs0, untrained) = build(None)?;
+    let k = opts.num_slots.unwrap_or(cfg.model.num_slots);
+    if k < 1 {
+        return Err(TrainError::Other(format!("--num-slots {k} must be ≥ 1")));
+    }
+    let mut src = make_source(&cfg, true)?;
+    let mut noise_rng = rng::Pcg::seed_from_u64(EVAL_NOISE_SEED);
+    let (mut m, mut u, mut s) = (SlotMetrics::default(), SlotMetrics::default(), SlotMetrics::default());
+    for _ in 0..opts.batches.max(1) {
+        let clips = src.next_clips()?;
+        let gt = clips.masks.as_ref().ok_or_else(|| TrainError::Data("evaluation needs ground-truth masks; the data source has none".into()))?;
+        let noise = rng::normal_tensor(&mut noise_rng, &[clips.b as i64, k, cfg.model.slot_dim]);
+        let plane = clips.t * clips.h * clips.w;
+        let base = stripes(k, clips.t, clips.h, clips.w);
+        for (model, acc) in [(&trained, &mut m), (&untrained, &mut u)] {
+            let (out, _) = tch::no_grad(|| forward(model, &backbone, &clips, &noise, opts.device, Kind::Float));
+            let labels = masks_to_labels(&out.masks, grid, (clips.h as i64, clips.w as i64));
+            for i in 0..clips.b {
+                acc.add_clip(&gt[i * plane..(i + 1) * plane], &labels[i * plane..(i + 1) * plane], clips.t);
+            }
+        }
+        for i in 0..clips.b {
+            s.add_clip(&gt[i * plane..(i + 1) * plane], &base, clips.t);
+        }
+    }
+    Ok(EvalReport { checkpoint: dir, step, num_slots: k, model: m, untrained: u, stripes: s })
+}
+
+/// `spotlight viz`: mask pictures of `clips` held-out clips into `out`. Returns the files written.
+pub fn write_viz(checkpoint_path: &Path, out: &Path, num_slots: Option<i64>, clips: usize, device: Device) -> Result<Vec<PathBuf>> {
+    let dir = checkpoint::resolve(checkpoint_path)?;
+    let ck = checkpoint::load(&dir)?;
+    let mut cfg: PretrainConfig = serde_json::from_value(ck.state["config"].clone()).map_err(|e| TrainError::ckpt(&dir, format!("config: {e}")))?;
+    cfg.data.synthetic.batch_size = clips.max(1);
+    let backbone = Backbone::new(&cfg.backbone, device)?;
+    let (io, grid) = io_dims(&cfg, &backbone)?;
+    let mut vs = nn::VarStore::new(device);
+    let model = SlotModel::new(&vs.root(), &cfg.model, io);
+    load_weights(&mut vs, &ck.model, &dir)?;
+    let k = num_slots.unwrap_or(cfg.model.num_slots);
+    let batch = make_source(&cfg, true)?.next_clips()?;
+    let mut r = rng::Pcg::seed_from_u64(EVAL_NOISE_SEED);
+    let noise = rng::normal_tensor(&mut r, &[batch.b as i64, k, cfg.model.slot_dim]);
+    let (o, _) = tch::no_grad(|| forward(&model, &backbone, &batch, &noise, device, Kind::Float));
+    let labels = masks_to_labels(&o.masks, grid, (batch.h as i64, batch.w as i64));
+    let name = format!("step-{:08}", ck.state["step"].as_u64().unwrap_or(0));
+    crate::viz::write_pictures(out, &name, &batch, &labels, clips)?;
+    Ok(vec![out.join(format!("{name}.png")), out.join(format!("{name}.gif"))])
+}
