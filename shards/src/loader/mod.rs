@@ -15,6 +15,7 @@ mod batch;
 mod config;
 mod error;
 mod index;
+mod open;
 mod plan;
 mod preprocess;
 mod rows;
@@ -35,6 +36,8 @@ pub use preprocess::{CropBox, IMAGENET_MEAN, IMAGENET_STD};
 pub use rows::RowSource;
 pub use sampler::{LoaderState, StreamState};
 
+use crate::mixture::Mixture;
+use crate::storage::Location;
 use assemble::Assembler;
 use sampler::{DrawRules, Sampler};
 
@@ -52,6 +55,21 @@ pub struct ClipLoader {
 }
 
 impl ClipLoader {
+    /// A loader over the shard roots (their `manifest.json`s), sampling datasets by `mixture` (or, without one, by
+    /// the manifests' `weight`s, plain mode), from the first clip on.
+    pub fn new(config: LoaderConfig, roots: &[Location], mixture: Option<&Mixture>) -> Result<Self> {
+        let o = open::open_roots(&config, roots, mixture)?;
+        Self::from_sources(config, o.sources, &o.weights, o.rows, None)
+    }
+
+    /// Like [`new`](Self::new), continuing exactly after the batch whose [`state`](Self::state) was saved. The
+    /// config may differ only where it does not change which clips are drawn: threads, prefetch, batch size,
+    /// output buffers, resolution and filter.
+    pub fn restore(config: LoaderConfig, roots: &[Location], mixture: Option<&Mixture>, state: LoaderState) -> Result<Self> {
+        let o = open::open_roots(&config, roots, mixture)?;
+        Self::from_sources(config, o.sources, &o.weights, o.rows, Some(state))
+    }
+
     /// A loader over datasets described by `sources`, reading rows through `rows`, starting at `state` (or at the
     /// beginning). This is the storage-independent core; `new`/`restore` build `sources` from manifests.
     pub fn from_sources(

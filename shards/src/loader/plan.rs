@@ -9,14 +9,13 @@ use super::config::LoaderConfig;
 use super::error::{LoaderError, Result};
 use super::index::{DatasetIndex, DatasetSource, plan_dataset, stride_for};
 
-/// Per-dataset sampling weights (from a mixture or the manifests).
+/// Per-dataset sampling weights, normally the probabilities `Mixture::probabilities` resolved (plain or
+/// balance mode, aliases); they are normalised again here, so any non-negative masses work.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Weights {
     /// Weight per dataset name; only these datasets are loaded.
     pub weights: BTreeMap<String, f64>,
-    /// Octo/OpenVLA style: multiply each weight by the dataset's number of transitions (frames).
-    pub by_transitions: bool,
-    /// Where the weights came from (mixture path or "manifests"), for error messages.
+    /// Where the weights came from (mixture name or "manifests"), for error messages.
     pub origin: String,
 }
 
@@ -35,7 +34,7 @@ pub struct DatasetPlan {
     pub episodes: usize,
     /// Episodes too short for one clip (skipped).
     pub too_short: usize,
-    /// Frames of the split (the "transitions" of transition weighting).
+    /// Frames of the split's shards.
     pub frames: u64,
     /// When the target fps cannot be met exactly (e.g. a dataset slower than the target).
     pub note: Option<String>,
@@ -86,10 +85,9 @@ pub fn make_plan(cfg: &LoaderConfig, sources: Vec<DatasetSource>, w: &Weights) -
         if let Some(n) = &note {
             tracing::warn!(dataset = %name, "{n}");
         }
-        let mass = if w.by_transitions { weight * idx.total_frames as f64 } else { weight };
         summary.push(DatasetPlan {
             name: name.clone(),
-            probability: mass,
+            probability: weight,
             native_fps: src.fps,
             stride: idx.stride,
             fps: src.fps / idx.stride as f32,
@@ -99,7 +97,7 @@ pub fn make_plan(cfg: &LoaderConfig, sources: Vec<DatasetSource>, w: &Weights) -
             frames: idx.total_frames,
             note,
         });
-        probabilities.push(mass);
+        probabilities.push(weight);
         datasets.push(idx);
     }
     let total: f64 = probabilities.iter().sum();

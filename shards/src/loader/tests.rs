@@ -104,7 +104,7 @@ fn fixture() -> Fixture {
 }
 
 fn equal_weights() -> Weights {
-    Weights { weights: [("a".into(), 1.0), ("b".into(), 1.0)].into(), by_transitions: false, origin: "test".into() }
+    Weights { weights: [("a".into(), 1.0), ("b".into(), 1.0)].into(), origin: "test".into() }
 }
 
 fn config() -> LoaderConfig {
@@ -200,7 +200,7 @@ fn restore_continues_exactly() {
 #[test]
 fn ranks_are_disjoint_and_cover_every_episode() {
     let cfg = |rank| LoaderConfig { rank, world_size: 3, shuffle_buffer: 1, batch_size: 20, ..config() };
-    let weights = Weights { weights: [("a".into(), 1.0)].into(), by_transitions: false, origin: "test".into() };
+    let weights = Weights { weights: [("a".into(), 1.0)].into(), origin: "test".into() };
     let mut seen = Vec::new();
     for rank in 0..3 {
         let f = fixture();
@@ -237,27 +237,19 @@ fn masks_are_nearest_resized_and_flip_with_the_frames() {
 }
 
 #[test]
-fn proportions_follow_plain_and_transition_weights() {
-    // a: 2 shards × 41 frames = 82 frames; b: 24 frames. Weights 1 : 2.
+fn dataset_frequencies_follow_the_weights() {
+    // Weights 1 : 2 (the mixture's modes are resolved by `Mixture::probabilities`; see tests/clips_*.rs).
     let cfg = LoaderConfig { clip_len: 2, fps: None, ..config() };
-    let weights = |by_transitions| Weights {
-        weights: [("a".into(), 1.0), ("b".into(), 2.0)].into(),
-        by_transitions,
-        origin: "test".into(),
-    };
-    for (by_t, want_a) in [(false, 1.0 / 3.0), (true, 82.0 / (82.0 + 48.0))] {
-        let p = plan::make_plan(&cfg, fixture().sources, &weights(by_t)).unwrap();
-        assert!((p.probabilities[0] - want_a).abs() < 1e-12);
-        let mut s = Sampler::new(
-            DrawRules { seed: 1, rank: 0, clip_len: 2, shuffle_buffer: 2, drop_first: 0, drop_last: 0, random_crop: false, hflip_prob: 0.0 },
-            &p.probabilities,
-        );
-        let mut st = s.initial_state(&p.datasets, String::new());
-        let n = 20_000;
-        let got = (0..n).filter(|_| s.next_clip(&p.datasets, &mut st).dataset == 0).count() as f64 / n as f64;
-        // sd = sqrt(p(1-p)/n) ≤ 0.0036; the bound 0.018 is 5 sd.
-        assert!((got - want_a).abs() < 0.018, "by_transitions={by_t}: p(a) = {got}, want {want_a}");
-    }
+    let w = Weights { weights: [("a".into(), 1.0), ("b".into(), 2.0)].into(), origin: "test".into() };
+    let p = plan::make_plan(&cfg, fixture().sources, &w).unwrap();
+    assert!((p.probabilities[0] - 1.0 / 3.0).abs() < 1e-12);
+    let rules = DrawRules { seed: 1, rank: 0, clip_len: 2, shuffle_buffer: 2, drop_first: 0, drop_last: 0, random_crop: false, hflip_prob: 0.0 };
+    let mut s = Sampler::new(rules, &p.probabilities);
+    let mut st = s.initial_state(&p.datasets, String::new());
+    let n = 20_000;
+    let got = (0..n).filter(|_| s.next_clip(&p.datasets, &mut st).dataset == 0).count() as f64 / n as f64;
+    // sd = sqrt(p(1-p)/n) = 0.0033; the bound 0.017 is 5 sd.
+    assert!((got - 1.0 / 3.0).abs() < 0.017, "p(a) = {got}");
 }
 
 #[test]
@@ -280,7 +272,7 @@ fn bad_inputs_are_clear_errors() {
         let f = fixture();
         ClipLoader::from_sources(cfg, f.sources, &w, f.rows, None).err().unwrap().to_string()
     };
-    let w = Weights { weights: [("a".into(), 1.0), ("droid".into(), 1.0)].into(), by_transitions: false, origin: "mixture x.toml".into() };
+    let w = Weights { weights: [("a".into(), 1.0), ("droid".into(), 1.0)].into(), origin: "mixture x.toml".into() };
     let e = err(config(), w);
     assert!(e.contains("mixture x.toml") && e.contains("`droid`") && e.contains("a, b"), "{e}");
     let e = err(LoaderConfig { cameras: [("b".into(), vec!["wrist".into()])].into(), ..config() }, equal_weights());
@@ -307,7 +299,7 @@ fn corrupt_frames_and_misplaced_rows_name_the_row() {
     }
     let mut rows = f.rows.0.clone();
     rows.insert(url.clone(), RecordBatch::try_new(b.schema(), cols).unwrap());
-    let w = Weights { weights: [("a".into(), 1.0)].into(), by_transitions: false, origin: "t".into() };
+    let w = Weights { weights: [("a".into(), 1.0)].into(), origin: "t".into() };
     let cfg = LoaderConfig { fps: None, clip_len: 9, shuffle_buffer: 1, batch_size: 6, ..config() };
     let mut l = ClipLoader::from_sources(cfg.clone(), f.sources.clone(), &w, Arc::new(MemRows(rows)), None).unwrap();
     let mut saw = None;
