@@ -11,6 +11,8 @@ pub mod adapters;
 pub mod error;
 pub mod example;
 pub mod fixtures;
+pub mod pipeline;
+pub mod source;
 pub mod tfds;
 pub mod tfrecord;
 
