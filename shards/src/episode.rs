@@ -81,6 +81,19 @@ pub struct Feature {
     pub values: Values,
 }
 
+impl Feature {
+    /// The RLDS key this feature came from, by reversing the naming rule of docs/shards.md: `.` → `/`,
+    /// `steps/` prepended for per-step features, a collision suffix `.original` dropped
+    /// (`observation.joint_position` → `steps/observation/joint_position`).
+    pub fn source_key(&self) -> String {
+        let base = self.name.strip_suffix(".original").unwrap_or(&self.name).replace('.', "/");
+        match self.scope {
+            Scope::Step => format!("steps/{base}"),
+            Scope::Episode => base,
+        }
+    }
+}
+
 /// One episode, every step kept (step-dropping transforms are loader options, never ingest-time).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Episode {
