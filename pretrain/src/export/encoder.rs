@@ -2,7 +2,7 @@
 use super::format::*;
 use super::parts::Parts;
 use super::{ExportError, Result, TorchContext};
-use crate::backbone::{Dinov2, Dinov2Config, Ffn, LoadOptions};
+use crate::backbone::{Dinov2, LoadOptions};
 use crate::model::SlotModel;
 use crate::model::color_patches::ColorPatches;
 use std::collections::BTreeMap;
@@ -142,19 +142,7 @@ fn build_backbone(spec: &BackboneSpec, tensors: &mut BTreeMap<String, Tensor>, s
                 return Err(ExportError::format(source, "backbone.layerscale = false (DINO v1) is not supported by the tch backbone"));
             }
             let mlp_hidden = tensors.get(&format!("{BACKBONE_PREFIX}blocks.0.mlp.fc1.weight")).map_or(4 * spec.embed_dim, |t| t.size()[0]);
-            let cfg = Dinov2Config {
-                embed_dim: spec.embed_dim,
-                depth: spec.depth,
-                num_heads: spec.num_heads,
-                mlp_hidden,
-                ffn: Ffn::Mlp,
-                patch_size: spec.patch_size,
-                native_grid: spec.pos_grid,
-                num_register_tokens: spec.num_register_tokens,
-                layer_norm_eps: 1e-6,
-                interpolation: spec.interpolation,
-                final_norm: false,
-            };
+            let cfg = super::parts::dinov2_config(spec, mlp_hidden);
             if spec.weights != "embedded" {
                 let rel = source.join(&spec.weights);
                 let weights = if rel.exists() { rel.display().to_string() } else { spec.weights.clone() };

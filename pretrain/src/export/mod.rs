@@ -12,6 +12,8 @@ pub mod format;
 pub mod inputs;
 mod parts;
 pub mod write;
+#[cfg(test)]
+mod tests;
 
 pub use encoder::{Encoded, Encoder};
 pub use format::{ExportDoc, ExportModel, FORMAT, FORMAT_VERSION};

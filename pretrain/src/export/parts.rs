@@ -138,6 +138,49 @@ impl Parts {
     }
 }
 
+impl Parts {
+    /// Random weights for `spec` (the trainer's initialisation, seeded): tests, benchmarks, smoke runs.
+    pub fn random(spec: ExportModel, seed: i64) -> Result<Self> {
+        let (cfg, io) = spec.to_trainer().map_err(ExportError::Input)?;
+        tch::manual_seed(seed);
+        let vs = tch::nn::VarStore::new(Device::Cpu);
+        let _model = crate::model::SlotModel::new(&vs.root(), &cfg, io);
+        let mut tensors: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();
+        let b = &spec.backbone;
+        match b.kind {
+            BackboneKind::ColorPatches => {
+                let c = crate::model::color_patches::ColorPatches::new(b.patch_size, b.embed_dim, b.color_sigma, b.color_seed, Device::Cpu);
+                let (proj, phase) = c.tensors();
+                tensors.insert(format!("{BACKBONE_PREFIX}proj"), proj.shallow_clone());
+                tensors.insert(format!("{BACKBONE_PREFIX}phase"), phase.shallow_clone());
+            }
+            BackboneKind::Dinov2 => {
+                let model = Dinov2::from_config_random(dinov2_config(b, 4 * b.embed_dim), seed, Device::Cpu)?;
+                tensors.extend(dinov2_tensors(&model));
+            }
+        }
+        let training = serde_json::json!({"name": "random", "source": format!("random weights, seed {seed}")});
+        Ok(Self { spec, tensors, training, source: PathBuf::from("(random)") })
+    }
+}
+
+/// The tch backbone's architecture for an export's DINOv2 section (no final norm: features are pre-norm).
+pub(crate) fn dinov2_config(spec: &BackboneSpec, mlp_hidden: i64) -> crate::backbone::Dinov2Config {
+    crate::backbone::Dinov2Config {
+        embed_dim: spec.embed_dim,
+        depth: spec.depth,
+        num_heads: spec.num_heads,
+        mlp_hidden,
+        ffn: crate::backbone::Ffn::Mlp,
+        patch_size: spec.patch_size,
+        native_grid: spec.pos_grid,
+        num_register_tokens: spec.num_register_tokens,
+        layer_norm_eps: 1e-6,
+        interpolation: spec.interpolation,
+        final_norm: false,
+    }
+}
+
 /// `config.json` → [`ExportDoc`], refusing other formats and versions before parsing the rest.
 pub fn read_doc(dir: &Path) -> Result<ExportDoc> {
     let path = dir.join(CONFIG_FILE);
