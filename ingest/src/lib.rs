@@ -8,6 +8,7 @@
 //! - [`pipeline`]: the ingest job (parallel, resumable, job-array partitioned, fail/skip policy).
 
 pub mod adapters;
+pub mod bench;
 pub mod error;
 pub mod example;
 pub mod fixtures;
