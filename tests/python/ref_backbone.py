@@ -16,6 +16,8 @@ Writes into --out:
   videosaur.safetensors    `encoder.module.backbone.model.*` without norm/mask_token, plus a slot-model key
   inputs.safetensors       normalized inputs `x{H}x{W}` [2,3,H,W]
   refs.safetensors         `{H}x{W}.{rule}.{prenorm|normed|cls|keys}`; rule in official|antialias|bicubic|hf
+  img0.png, img1.png       random RGB pictures (non-square) and refs `embed.{prenorm,cls}`: short side → 224
+                           (bicubic, antialias, clamp), central crop, ImageNet normalization, official rule
   checks.json              the Python-side consistency numbers
 """
 
@@ -167,6 +169,35 @@ def timm_names(sd):
     return out
 
 
+MEAN = torch.tensor([0.485, 0.456, 0.406]).view(1, 3, 1, 1)
+STD = torch.tensor([0.229, 0.224, 0.225]).view(1, 3, 1, 1)
+
+
+def center_crop_input(rgb, size):
+    """videosaur-style eval preprocessing (model-spec.md §1.5) on an HxWx3 uint8 tensor."""
+    x = rgb.permute(2, 0, 1).unsqueeze(0).float() / 255.0
+    h, w = x.shape[-2:]
+    th, tw = (size, int(size * w / h)) if h <= w else (int(size * h / w), size)
+    x = F.interpolate(x, size=(th, tw), mode="bicubic", align_corners=False, antialias=True)
+    top, left = (th - size) // 2, (tw - size) // 2
+    x = x[..., top:top + size, left:left + size].clamp(0, 1)
+    return (x - MEAN) / STD
+
+
+def write_images(out, sd, heads, refs):
+    from PIL import Image
+
+    xs = []
+    for i, (h, w) in enumerate([(150, 200), (240, 160)]):
+        # Smooth pictures (upsampled noise) so resizing matters but is not dominated by aliasing.
+        small = torch.rand(3, h // 10, w // 10)
+        rgb = (F.interpolate(small[None], size=(h, w), mode="bilinear")[0].permute(1, 2, 0) * 255).round().to(torch.uint8)
+        Image.fromarray(rgb.numpy()).save(os.path.join(out, f"img{i}.png"))
+        xs.append(center_crop_input(rgb, 224))
+    o = official_forward(sd, heads, torch.cat(xs), "official")
+    refs["embed.prenorm"], refs["embed.cls"] = o["prenorm"], o["cls"]
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--out", required=True)
@@ -212,6 +243,8 @@ def main():
             err = max((refs[f"{tag}.{hf_rule}.{k}"] - hf[k]).abs().max().item() for k in hf)
             checks[f"{tag}.official_vs_hf"] = err
             assert err < 1e-4, f"Python official module disagrees with HF at {tag}: {err}"
+        if full:
+            write_images(args.out, sd, case["heads"], refs)
     save_file({k: v.contiguous() for k, v in inputs.items()}, os.path.join(args.out, "inputs.safetensors"))
     save_file({k: v.contiguous() for k, v in refs.items()}, os.path.join(args.out, "refs.safetensors"))
     with open(os.path.join(args.out, "checks.json"), "w") as f:
