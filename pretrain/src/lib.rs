@@ -2,4 +2,11 @@
 //! The module tree mirrors the checkpoint key tree.
 
 pub mod backbone;
+pub mod export;
 pub mod features;
+pub mod losses;
+pub mod metrics;
+pub mod model;
+pub mod optim;
+pub mod train;
+pub mod viz;
