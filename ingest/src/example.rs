@@ -66,6 +66,11 @@ impl Example {
         Example::decode(data).map_err(|e| DecodeError(format!("not a tf.train.Example: {e}")))
     }
 
+    /// Serializes (keys in sorted order, lists packed, as TFDS writes them).
+    pub fn to_bytes(&self) -> Vec<u8> {
+        self.encode_to_vec()
+    }
+
     /// The feature map (empty when the message has no `features`).
     pub fn into_map(self) -> BTreeMap<String, Feature> {
         self.features.map(|f| f.feature).unwrap_or_default()
