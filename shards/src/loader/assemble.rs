@@ -56,7 +56,7 @@ impl Assembler {
 
     /// Reads, decodes and preprocesses `specs` into one batch (call inside the loader's rayon pool).
     pub fn assemble(&self, specs: &[ClipSpec]) -> Result<Batch> {
-        let clips: Vec<ClipRows> = first_error(specs.par_iter().map(|s| self.read(s)).collect())?;
+        let clips: Vec<ClipRows> = first_error(specs.par_iter().map(|s| self.read_rows(s)).collect())?;
         let (b, t, r) = (specs.len(), self.clip_len, self.resolution as usize);
         let n = b * t;
         let mut frames_u8 = self.want_u8.then(|| vec![0u8; n * 3 * r * r]);
@@ -79,7 +79,8 @@ impl Assembler {
         Ok(Batch { b, t, h: r, w: r, frames_u8, frames_f32, masks, meta })
     }
 
-    fn read(&self, s: &ClipSpec) -> Result<ClipRows> {
+    /// Reads (and checks) the rows of one clip, frames still encoded.
+    pub fn read_rows(&self, s: &ClipSpec) -> Result<ClipRows> {
         let ds = &self.datasets[s.dataset];
         let ep = ds.episodes[s.episode as usize];
         let first = ep.row_start + s.start;

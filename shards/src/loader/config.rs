@@ -149,6 +149,12 @@ impl Default for LoaderConfig {
 }
 
 impl LoaderConfig {
+    /// Reads a TOML file holding a `LoaderConfig` (unknown keys are errors).
+    pub fn load(path: &std::path::Path) -> Result<Self, super::LoaderError> {
+        let text = std::fs::read_to_string(path).map_err(|e| crate::Error::io(path.display(), e))?;
+        toml::from_str(&text).map_err(|e| super::LoaderError::Config(format!("{}: {e}", path.display())))
+    }
+
     /// Checks values that serde cannot (ranges, relations); returns the first problem as a message naming the field.
     pub fn validate(&self) -> Result<(), String> {
         let short = self.short_side();

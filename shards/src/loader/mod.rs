@@ -12,7 +12,9 @@
 
 mod assemble;
 mod batch;
+pub mod bench;
 mod config;
+pub mod dump;
 mod error;
 mod index;
 mod open;
@@ -20,6 +22,7 @@ mod plan;
 mod preprocess;
 mod rows;
 mod sampler;
+mod stream;
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -35,11 +38,11 @@ pub use plan::{DatasetPlan, Weights};
 pub use preprocess::{CropBox, IMAGENET_MEAN, IMAGENET_STD};
 pub use rows::RowSource;
 pub use sampler::{LoaderState, StreamState};
+pub use stream::{ClipStream, SampledClip};
 
 use crate::mixture::Mixture;
 use crate::storage::Location;
 use assemble::Assembler;
-use sampler::{DrawRules, Sampler};
 
 type Delivery = (Result<Batch>, LoaderState);
 
@@ -79,25 +82,13 @@ impl ClipLoader {
         rows: Arc<dyn RowSource>,
         state: Option<LoaderState>,
     ) -> Result<Self> {
-        config.validate().map_err(LoaderError::Config)?;
-        let plan = plan::make_plan(&config, sources, weights)?;
-        let rules = DrawRules {
-            seed: config.seed,
-            rank: config.rank,
-            clip_len: config.clip_len,
-            shuffle_buffer: config.shuffle_buffer,
-            drop_first: config.drop_first_steps,
-            drop_last: config.drop_last_steps,
-            random_crop: config.crop == CropMode::Random,
-            hflip_prob: config.hflip_prob,
-        };
-        let mut sampler = Sampler::new(rules, &plan.probabilities);
-        let state = match state {
-            None => sampler.initial_state(&plan.datasets, plan.fingerprint.clone()),
-            Some(s) => check_state(s, &plan)?,
-        };
-        let datasets = Arc::new(plan.datasets);
-        let assembler = Assembler::new(&config, datasets.clone(), rows);
+        let stream = ClipStream::from_sources(&config, sources, weights, state)?;
+        Self::start(config, stream, rows)
+    }
+
+    fn start(config: LoaderConfig, mut stream: ClipStream, rows: Arc<dyn RowSource>) -> Result<Self> {
+        let (summary, state) = (stream.datasets().to_vec(), stream.state().clone());
+        let assembler = Assembler::new(&config, stream.datasets.clone(), rows);
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(config.threads)
             .thread_name(|i| format!("clip-loader-{i}"))
@@ -105,21 +96,21 @@ impl ClipLoader {
             .map_err(|e| LoaderError::Worker(format!("cannot start the decode pool: {e}")))?;
         let (tx, rx) = bounded::<Delivery>(config.prefetch);
         let stop = Arc::new(AtomicBool::new(false));
-        let (stop_w, batch_size, mut st) = (stop.clone(), config.batch_size, state.clone());
+        let (stop_w, batch_size) = (stop.clone(), config.batch_size);
         let worker = std::thread::Builder::new()
             .name("clip-loader".into())
             .spawn(move || {
                 while !stop_w.load(Ordering::Relaxed) {
-                    let specs: Vec<_> = (0..batch_size).map(|_| sampler.next_clip(&datasets, &mut st)).collect();
+                    let specs: Vec<_> = (0..batch_size).map(|_| stream.next_spec()).collect();
                     let result = pool.install(|| assembler.assemble(&specs));
                     let failed = result.is_err();
-                    if tx.send((result, st.clone())).is_err() || failed {
+                    if tx.send((result, stream.state().clone())).is_err() || failed {
                         break;
                     }
                 }
             })
             .map_err(|e| LoaderError::Worker(format!("cannot start the loader thread: {e}")))?;
-        Ok(Self { config, summary: plan.summary, state, rx: Some(rx), worker: Some(worker), stop, done: false })
+        Ok(Self { config, summary, state, rx: Some(rx), worker: Some(worker), stop, done: false })
     }
 
     /// The stream position after the last batch returned by `next` (the start state before the first). Save it
@@ -185,28 +176,6 @@ fn panic_message(p: &Box<dyn std::any::Any + Send>) -> String {
     p.downcast_ref::<&str>().map(|s| s.to_string())
         .or_else(|| p.downcast_ref::<String>().cloned())
         .unwrap_or_else(|| "the worker thread panicked".to_string())
-}
-
-/// A restored state must come from the same stream (fingerprint) and fit this rank's episode lists.
-fn check_state(s: LoaderState, plan: &plan::Plan) -> Result<LoaderState> {
-    if s.version != 1 {
-        return Err(LoaderError::State(format!("version {} (this build reads 1)", s.version)));
-    }
-    if s.fingerprint != plan.fingerprint {
-        return Err(LoaderError::State(format!(
-            "fingerprint {} is not this config and these shards ({}): seed, rank, clip settings, mixture or shard \
-             contents differ",
-            s.fingerprint, plan.fingerprint
-        )));
-    }
-    for d in &plan.datasets {
-        let st = s.datasets.get(&d.name).ok_or_else(|| LoaderError::State(format!("no entry for dataset `{}`", d.name)))?;
-        let n = d.episodes.len();
-        if st.buffer.is_empty() || st.buffer.len() > n || st.next > n || st.buffer.iter().any(|&e| e as usize >= n) {
-            return Err(LoaderError::State(format!("dataset `{}`: cursor or buffer outside its {n} episodes", d.name)));
-        }
-    }
-    Ok(s)
 }
 
 #[cfg(test)]

@@ -9,6 +9,7 @@ use arrow::array::{ArrayRef, FixedSizeListArray, Float32Array, Int64Array, Large
 use arrow::datatypes::{DataType, Field};
 
 use super::*;
+use super::sampler::{DrawRules, Sampler};
 use crate::loader::rows::{image_column, mask_column};
 
 /// Rows of whole shards held in memory; `read_rows` slices and projects like the Parquet reader.
@@ -317,4 +318,24 @@ fn corrupt_frames_and_misplaced_rows_name_the_row() {
     let mut l = ClipLoader::from_sources(cfg, f.sources, &w, f.rows, None).unwrap();
     let e = l.find_map(|r| r.err()).unwrap().to_string();
     assert!(e.contains("but the manifest puts episode"), "{e}");
+}
+
+#[test]
+fn the_stream_alone_draws_the_clips_the_loader_delivers() {
+    let f = fixture();
+    let mut stream = ClipStream::from_sources(&config(), f.sources, &equal_weights(), None).unwrap();
+    let drawn: Vec<SampledClip> = (0..15).map(|_| stream.next_clip()).collect();
+    let got: Vec<SampledClip> = take(&mut loader(config(), None).unwrap(), 3)
+        .into_iter()
+        .flat_map(|b| b.meta)
+        .map(|m| SampledClip {
+            clip_id: m.clip_id,
+            dataset: m.dataset,
+            episode_index: m.episode_index,
+            camera: m.camera,
+            frame_indices: m.frame_indices,
+            flipped: m.flipped,
+        })
+        .collect();
+    assert_eq!(got, drawn);
 }
