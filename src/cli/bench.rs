@@ -11,6 +11,8 @@ pub enum Command {
     Backbone(super::features::BenchArgs),
     /// Training step: steps/s and clips/s vs an equivalent PyTorch step.
     Train(super::pretrain::BenchArgs),
+    /// Encoder (pixels → slots): frames/s vs plain PyTorch (spotlight_encoder) on the same export.
+    Encode(super::export::BenchArgs),
 }
 
 pub fn run(cmd: Command) -> super::Exit {
@@ -19,5 +21,6 @@ pub fn run(cmd: Command) -> super::Exit {
         Command::Clips(a) => super::clips::run_bench(a),
         Command::Backbone(a) => super::features::run_bench(a),
         Command::Train(a) => super::pretrain::run_bench(a),
+        Command::Encode(a) => super::export::run_bench(a),
     }
 }

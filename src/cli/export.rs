@@ -97,3 +97,69 @@ pub fn run_encode(a: EncodeArgs) -> super::Exit {
     }
     Ok(ExitCode::SUCCESS)
 }
+
+#[derive(ClapArgs)]
+pub struct BenchArgs {
+    /// Run or export directory; default: random weights of `ExportModel::bench_preset` (ViT-S/14 at 224,
+    /// VideoSAUR slot model), exported to a temp directory for the PyTorch reference.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Clips per call.
+    #[arg(long, default_value_t = 2)]
+    pub batch: i64,
+    /// Frames per clip.
+    #[arg(long, default_value_t = 4)]
+    pub frames: i64,
+    /// Timed calls (after one warm-up call).
+    #[arg(long, default_value_t = 3)]
+    pub iters: u32,
+    /// `cpu` or `cuda`.
+    #[arg(long, default_value = "cpu")]
+    pub device: String,
+    /// Python with spotlight_encoder installed, for the PyTorch-eager reference (CPU only); `none` skips it.
+    #[arg(long, default_value = "python")]
+    pub python: String,
+}
+
+/// `spotlight bench encode`: frames/s of the tch encoder next to plain PyTorch on the same export.
+pub fn run_bench(a: BenchArgs) -> super::Exit {
+    let device = super::pretrain::parse_device(&a.device)?;
+    let tmp = std::env::temp_dir().join(format!("spotlight-bench-encode-{}", std::process::id()));
+    let dir = match &a.checkpoint {
+        Some(d) => d.clone(),
+        None => {
+            let parts = export::Parts::random(export::ExportModel::bench_preset(), 0)?;
+            export::write::write_export(&parts, &tmp, true)?;
+            tmp.clone()
+        }
+    };
+    let encoder = Encoder::open(&dir, device)?;
+    let spec = encoder.spec();
+    let [h, w] = spec.input.resolution;
+    tch::manual_seed(0);
+    let clips = tch::Tensor::rand([a.batch, a.frames, 3, h, w], (tch::Kind::Float, tch::Device::Cpu));
+    let noise = inputs::slot_noise(0, a.batch, spec.slots.num_slots, spec.slots.dim);
+    encoder.encode(&clips, &noise)?; // warm-up
+    let t0 = std::time::Instant::now();
+    for _ in 0..a.iters {
+        encoder.encode(&clips, &noise)?;
+    }
+    let dt = t0.elapsed().as_secs_f64() / a.iters.max(1) as f64;
+    let fps = (a.batch * a.frames) as f64 / dt;
+    let threads = tch::get_num_threads();
+    println!("encode {}×{} px, B={} T={} K={} on {:?} ({threads} threads): {fps:.2} frames/s ({dt:.3} s/call)", h, w, a.batch, a.frames, spec.slots.num_slots, device);
+    if a.python != "none" && device == tch::Device::Cpu {
+        let out = std::process::Command::new(&a.python)
+            .args(["-m", "spotlight_encoder.bench", &dir.display().to_string(), "--batch", &a.batch.to_string(), "--frames", &a.frames.to_string(), "--iters", &a.iters.to_string(), "--threads", &threads.to_string()])
+            .output()
+            .with_context(|| format!("running {} -m spotlight_encoder.bench", a.python))?;
+        anyhow::ensure!(out.status.success(), "PyTorch reference failed: {}", String::from_utf8_lossy(&out.stderr));
+        let r: serde_json::Value = serde_json::from_slice(&out.stdout).context("PyTorch reference output")?;
+        let ref_fps = r["frames_per_s"].as_f64().unwrap_or(f64::NAN);
+        println!("pytorch eager (spotlight_encoder, same export, {threads} threads): {ref_fps:.2} frames/s; ratio tch / pytorch = {:.2}", fps / ref_fps);
+    }
+    if a.checkpoint.is_none() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    Ok(ExitCode::SUCCESS)
+}

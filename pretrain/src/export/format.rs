@@ -221,3 +221,41 @@ impl ExportModel {
         Ok((cfg, io))
     }
 }
+
+impl ExportModel {
+    /// DINOv2 ViT-S/14 at 224 px (16×16 patches) with the VideoSAUR ytvis slot model (K = 7, Ds = 64,
+    /// 1 predictor block, SlotMixer 3 blocks / renderer 1024³): the default of `spotlight bench encode`.
+    pub fn bench_preset() -> Self {
+        let cfg = ModelConfig {
+            num_slots: 7,
+            slot_dim: 64,
+            feature_mlp_hidden: 768,
+            slot_mlp_hidden: 0,
+            predictor_blocks: 1,
+            heads: 4,
+            decoder: DecoderKind::SlotMixer,
+            decoder_hidden: vec![1024; 3],
+            allocator_blocks: 3,
+            ..Default::default()
+        };
+        let io = IoDims { feature_dim: 384, num_patches: 256, sim_outputs: 256 };
+        let backbone = BackboneSpec {
+            kind: BackboneKind::Dinov2,
+            embed_dim: 384,
+            depth: 12,
+            num_heads: 6,
+            patch_size: 14,
+            pos_grid: 37,
+            num_register_tokens: 0,
+            layerscale: true,
+            interpolation: Interpolation::Antialias,
+            weights: "embedded".into(),
+            weights_sha256: None,
+            color_sigma: 0.0,
+            color_seed: 0,
+        };
+        let mean = crate::backbone::preprocess::IMAGENET_MEAN;
+        let std = crate::backbone::preprocess::IMAGENET_STD;
+        Self::from_trainer(&cfg, io, backbone, InputSpec { resolution: [224, 224], mean, std })
+    }
+}
