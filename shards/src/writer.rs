@@ -103,6 +103,9 @@ impl ShardWriter {
         if opts.row_group_bytes == 0 || opts.page_bytes == 0 {
             return Err(Error::shard(&url, "row_group_bytes and page_bytes must be positive"));
         }
+        if ZstdLevel::try_new(opts.zstd_level).is_err() {
+            return Err(Error::shard(&url, format!("zstd_level must be 1..=22, got {}", opts.zstd_level)));
+        }
         if !(info.fps.is_finite() && info.fps > 0.0) {
             return Err(Error::shard(&url, format!("fps must be positive, got {}", info.fps)));
         }
@@ -167,11 +170,14 @@ impl ShardWriter {
 
     /// Sets up the Parquet writer from the first episode.
     fn start(&mut self, ep: &Episode, ep_schema: Schema) -> Result<SchemaRef> {
-        let schema = Arc::new(ep_schema);
         self.cameras = ep.cameras.iter().map(|c| c.name.clone()).collect();
         self.masks = ep.masks.iter().map(|c| c.name.clone()).collect();
         self.state_dim = ep.state_dim;
-        let props = self.properties(&schema);
+        let kv = self.key_values(&ep_schema);
+        // Key-value pairs go both into the file footer and into the embedded Arrow schema: pyarrow (and
+        // so `datasets`) only shows the latter's metadata when an Arrow schema is embedded.
+        let schema = Arc::new(ep_schema.with_metadata(kv.iter().cloned().collect::<HashMap<_, _>>()));
+        let props = self.properties(&schema, kv);
         let sink = self.sink.take().ok_or_else(|| Error::shard(&self.url, "writer already started"))?;
         let writer = ArrowWriter::try_new(sink, schema.clone(), Some(props)).map_err(|e| Error::parquet(&self.url, e))?;
         self.writer = Some(writer);
@@ -179,8 +185,7 @@ impl ShardWriter {
         Ok(schema)
     }
 
-    fn properties(&self, schema: &Schema) -> WriterProperties {
-        let zstd = ZstdLevel::try_new(self.opts.zstd_level).unwrap_or_default();
+    fn key_values(&self, schema: &Schema) -> Vec<(String, String)> {
         let source = serde_json::json!({
             "url": self.info.source.url,
             "name": self.info.source.name,
@@ -199,6 +204,11 @@ impl ShardWriter {
             (KV_CAMERAS, serde_json::Value::from(self.cameras.clone()).to_string()),
             (KV_HUGGINGFACE, schema::hf_features(schema).to_string()),
         ];
+        kv.into_iter().map(|(k, v)| (k.to_string(), v)).collect()
+    }
+
+    fn properties(&self, schema: &Schema, kv: Vec<(String, String)>) -> WriterProperties {
+        let zstd = ZstdLevel::try_new(self.opts.zstd_level).unwrap_or_default(); // validated in create()
         let mut b = WriterProperties::builder()
             .set_created_by(format!("spotlight {}", env!("CARGO_PKG_VERSION")))
             .set_compression(Compression::ZSTD(zstd))
@@ -206,7 +216,7 @@ impl ShardWriter {
             .set_max_row_group_bytes(None)
             .set_data_page_size_limit(self.opts.page_bytes)
             .set_offset_index_disabled(false)
-            .set_key_value_metadata(Some(kv.into_iter().map(|(k, v)| KeyValue::new(k.to_string(), v)).collect()));
+            .set_key_value_metadata(Some(kv.into_iter().map(|(k, v)| KeyValue::new(k, v)).collect()));
         for f in schema.fields() {
             if f.name().starts_with(IMAGE_PREFIX) || f.name().starts_with(MASK_PREFIX) {
                 // Encoded frames: compression gains ~4% at 6× the cost; dictionaries and min/max are useless.

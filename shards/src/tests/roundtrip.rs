@@ -72,6 +72,7 @@ fn file_metadata_and_field_metadata() {
     assert_eq!(feats["action"], serde_json::json!({"feature": {"dtype": "float32", "_type": "Value"}, "length": 7, "_type": "List"}));
     assert_eq!(feats["observation.depth"]["dtype"], "large_binary");
     let schema = r.schema();
+    assert_eq!(schema.metadata()[writer::KV_HUGGINGFACE], r.key_value(writer::KV_HUGGINGFACE).unwrap(), "also in the embedded Arrow schema");
     let f = schema.field_with_name("observation.joint_position").unwrap();
     assert_eq!(f.metadata()["spotlight.source_key"], "steps/observation/joint_position");
     assert_eq!(f.metadata()["spotlight.shape"], "[2,3]");
