@@ -214,3 +214,24 @@ def test_rust_run_export_matches_python(tmp_path):
     done = subprocess.run([str(BIN), "export", "--checkpoint", str(tmp_path / "run"), "--out", str(export)],
                           capture_output=True, text=True)
     assert done.returncode != 0 and "already exists" in done.stderr
+
+
+def test_converted_videosaur_checkpoint_runs_in_rust_with_videosaur_numerics(tmp_path):
+    """A small model in videosaur's checkpoint layout (`.module.` wrappers, Lightning .ckpt) → convert_videosaur.py
+    → `spotlight encode` agrees with the original PyTorch model it was built from."""
+    from test_export_convert import Wrap, convert, lightning_ckpt
+
+    model = randomize(spotlight_encoder.SlotModel(video_config()), 25)
+    videosaur = torch.nn.Module()
+    videosaur.initializer = model.initializer
+    videosaur.encoder, videosaur.processor, videosaur.decoder = Wrap(model.encoder), Wrap(model.processor), Wrap(
+        model.decoder)
+    ckpt = lightning_ckpt(videosaur, tmp_path / "small_videosaur.ckpt")
+    done = convert(ckpt, tmp_path / "export", "--backbone-heads", "2", "--predictor-heads", "2", "--allocator-heads", "2",
+                   "--num-slots", "5")
+    assert done.returncode == 0, done.stderr
+    frames = write_pngs(tmp_path, 2, 56, 56, seed=7)
+    rust = rust_encode(tmp_path / "export", tmp_path / "out.safetensors", "--video", *frames, "--seed", 8)
+    ours = model.encode(read_pngs(frames).unsqueeze(0), noise=rust["init_noise"])
+    assert_close("slots", ours.slots, rust["slots"])
+    assert_close("masks", ours.masks, rust["masks"])
