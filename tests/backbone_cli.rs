@@ -81,8 +81,8 @@ fn feature_cache_round_trips_resumes_and_stores_f16() {
     let out = tempfile::tempdir().unwrap();
     let cache_dir = out.path().join("f32");
     let first = build_cache(&model_dir, shards.path(), &cache_dir, "f32");
-    // 2 shards × 2 cameras; chunk-frames 6 → shard 0 [5,3,4] → chunks {5,3}+{4}, shard 1 [2,6] → {2,6}.
-    assert!(first.contains("20 frames in 6 chunks (6 written, 0 already done)"), "{first}");
+    // 20 frames × 2 cameras; chunk-frames 6 → shard 0 [5,3,4] → chunks {5,3}+{4}, shard 1 [2,6] → {2,6}.
+    assert!(first.contains("40 frames in 6 chunks (6 written, 0 already done)"), "{first}");
 
     let model = Dinov2::load(model_dir.to_str().unwrap(), tch::Device::Cpu, tch::Kind::Float).unwrap();
     let cache = FeatureCache::open(&cache_dir).unwrap();
@@ -107,7 +107,7 @@ fn feature_cache_round_trips_resumes_and_stores_f16() {
     assert!(again.contains("(0 written, 6 already done)"), "{again}");
     std::fs::remove_file(cache_dir.join("toy/train/toy-train-00001-of-00002/wrist-00000.safetensors")).unwrap();
     let again = build_cache(&model_dir, shards.path(), &cache_dir, "f32");
-    assert!(again.contains("(1 written, 5 already done)") && again.contains("computed 2 frames"), "{again}");
+    assert!(again.contains("(1 written, 5 already done)") && again.contains("computed 8 frames"), "{again}");
 
     // f16 storage: within f16 rounding of the f32 cache (relative 2^-11, plus a small absolute floor).
     let half_dir = out.path().join("f16");

@@ -22,8 +22,7 @@ def frame(rng, h, w):
     return buf.getvalue()
 
 
-def main():
-    out = sys.argv[1]
+def write(out):
     rng = np.random.default_rng(0)
     cameras = ["image_0", "wrist"]
     shards, first = [], 0
@@ -58,4 +57,4 @@ def main():
 
 
 if __name__ == "__main__":
-    main()
+    write(sys.argv[1])
