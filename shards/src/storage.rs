@@ -104,7 +104,8 @@ impl Location {
                 let store = object_store::http::HttpBuilder::new()
                     .with_url(url.clone())
                     .with_retry(retry_config())
-                    .with_client_options(client_options())
+                    // An explicit http:// URL is consent to plain HTTP (object_store refuses it by default).
+                    .with_client_options(client_options().with_allow_http(scheme == "http"))
                     .build()
                     .map_err(|e| bad(s, e.to_string()))?;
                 Ok(Self::from_parts(Arc::new(store), StorePath::default(), url))

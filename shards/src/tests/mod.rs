@@ -1,5 +1,6 @@
 //! Cross-module tests: Episode → writer → reader → Episode, atomicity, row groups, verify.
 
+mod http;
 mod roundtrip;
 mod verify;
 
