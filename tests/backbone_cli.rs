@@ -56,6 +56,12 @@ fn embed_by_hub_id_matches_python_preprocessing_and_model() {
     assert_close("embed features", &got["features"], &refs["embed.prenorm"], 1e-4);
     assert_close("embed cls", &got["cls"], &refs["embed.cls"], 1e-4);
 
+    // HF_HUB_CACHE wins over HF_HOME, as in huggingface_hub.
+    let again = out.path().join("again.safetensors");
+    let args = ["embed", "--backbone", "facebook/dinov2-small@0123456789abcdef0123456789abcdef01234567", "--device", "cpu", "--out", again.to_str().unwrap(), "--images", img0.to_str().unwrap()];
+    ok(spotlight(&args, &[("HF_HOME", Path::new("/nonexistent")), ("HF_HUB_CACHE", &home.path().join("hub"))]));
+    assert_eq!(backbone_common::max_abs(&load_st(&again)["features"], &got["features"].narrow(0, 0, 1)), 0.0);
+
     // Offline and not cached: a clear error that says how to get the model.
     let out = spotlight(&["embed", "--backbone", "facebook/dinov2-large", "--device", "cpu", "--out", "x.safetensors", "--images", img0.to_str().unwrap()], &[("HF_HOME", home.path()), ("HF_HUB_OFFLINE", Path::new("1"))]);
     let stderr = String::from_utf8_lossy(&out.stderr);

@@ -110,3 +110,19 @@ fn full_size_vitb14_matches_hf() {
     assert_eq!((c.embed_dim, c.depth, c.num_heads, c.mlp_hidden, c.native_grid), (768, 12, 12, 3072, 37));
     check(&m, &inputs, &refs, "hf", "hf-vitb14");
 }
+
+#[test]
+fn unsupported_pickles_fail_with_a_conversion_hint_and_bf16_files_load_as_f32() {
+    let dir = reference("small");
+    for (file, hint) in [("legacy.pth", "legacy (pre-1.6, non-zip) torch pickle"), ("nested.ckpt", "need a one-time conversion")] {
+        let err = Dinov2::load(dir.join(file).to_str().unwrap(), tch::Device::Cpu, tch::Kind::Float).err().expect(file).to_string();
+        assert!(err.contains(hint) && err.contains(file) && !err.contains("Exception raised from"), "{err}");
+    }
+    // bf16 weights are copied into the fp32 VarStore (not `set_data`), so the model stays fp32.
+    let m = load(dir, "bf16.safetensors", Some(Interpolation::Official));
+    assert!(m.var_store().variables().values().all(|v| v.kind() == tch::Kind::Float));
+    let x = &load_st(&dir.join("inputs.safetensors"))["x224x224"];
+    let refs = load_st(&dir.join("refs.safetensors"));
+    // Reference: the fp32 official module with bf16-rounded weights.
+    assert_close("bf16 file in fp32 model", &m.forward(x).unwrap().prenorm, &refs["bf16w.prenorm"], TOL);
+}

@@ -181,6 +181,9 @@ pub struct BenchArgs {
     /// `f32` or `bf16` (CUDA).
     #[arg(long, default_value = "f32")]
     precision: String,
+    /// Peak FLOP/s of the device in TFLOP/s (e.g. 989 for H100 SXM dense bf16): adds an MFU column.
+    #[arg(long)]
+    peak_tflops: Option<f64>,
     /// Python with torch for the PyTorch-eager reference run (default: $VIRTUAL_ENV/bin/python or
     /// .venv/bin/python); `none` skips the reference.
     #[arg(long)]
@@ -205,12 +208,13 @@ pub fn run_bench(a: BenchArgs) -> super::Exit {
     };
     let python = a.python.clone().or_else(default_python);
     println!("bench backbone: {}px, batch {}, {} iters, device {:?}, {} threads, {}", a.resolution, a.batch, a.iters, device, threads, a.precision);
-    println!("{:<8} {:>12} {:>14} {:>8} {:>10}", "model", "spotlight/s", "pytorch-eager/s", "ratio", "GFLOP/s");
+    println!("{:<8} {:>12} {:>15} {:>8} {:>10} {:>6}", "model", "spotlight/s", "pytorch-eager/s", "ratio", "GFLOP/s", "MFU");
     for name in &a.models {
         let r = spotlight_pretrain::backbone::bench::run(name, &opts, python.as_deref().filter(|p| *p != "none"))?;
         let reference = r.reference_images_per_s.map_or("-".to_string(), |v| format!("{v:.2}"));
         let ratio = r.reference_images_per_s.map_or("-".to_string(), |v| format!("{:.2}", r.images_per_s / v));
-        println!("{name:<8} {:>12.2} {reference:>14} {ratio:>8} {:>10.1}", r.images_per_s, r.gflops_per_s);
+        let mfu = a.peak_tflops.map_or("-".to_string(), |p| format!("{:.1}%", 100.0 * r.gflops_per_s / (p * 1e3)));
+        println!("{name:<8} {:>12.2} {reference:>15} {ratio:>8} {:>10.1} {mfu:>6}", r.images_per_s, r.gflops_per_s);
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -12,6 +12,8 @@ Writes into --out:
   hf/                      save_pretrained (config.json + model.safetensors)
   official.pth             torch.save(state_dict) with the official torch-hub key names
   official.safetensors     the same tensors
+  legacy.pth, nested.ckpt  non-zip pickle / Lightning-style nesting (must fail with a conversion hint)
+  bf16.safetensors         the official tensors in bf16 (must load into an fp32 model as fp32)
   timm.safetensors         timm names (`_convert_dinov2`: reg_token, CLS pos folded into cls_token)
   videosaur.safetensors    `encoder.module.backbone.model.*` without norm/mask_token, plus a slot-model key
   inputs.safetensors       normalized inputs `x{H}x{W}` [2,3,H,W]
@@ -216,6 +218,10 @@ def main():
     full = args.case != "base"  # the full-size case only needs the HF files
     if full:
         torch.save(sd, os.path.join(args.out, "official.pth"))
+        # Formats that need a one-time conversion (the loader's error says how) and a bf16 file.
+        torch.save(sd, os.path.join(args.out, "legacy.pth"), _use_new_zipfile_serialization=False)
+        torch.save({"state_dict": sd, "epoch": 1}, os.path.join(args.out, "nested.ckpt"))
+        save_file({k: v.to(torch.bfloat16) for k, v in sd.items()}, os.path.join(args.out, "bf16.safetensors"))
         save_file(sd, os.path.join(args.out, "official.safetensors"))
         save_file(timm_names(sd), os.path.join(args.out, "timm.safetensors"))
         vs = {"encoder.module.backbone.model." + k: v for k, v in sd.items() if not k.startswith(("norm.", "mask_token"))}
@@ -245,6 +251,9 @@ def main():
             assert err < 1e-4, f"Python official module disagrees with HF at {tag}: {err}"
         if full:
             write_images(args.out, sd, case["heads"], refs)
+            # bf16.safetensors loaded into fp32 = the fp32 model with bf16-rounded weights.
+            rounded = {k: v.to(torch.bfloat16).float() for k, v in sd.items()}
+            refs["bf16w.prenorm"] = official_forward(rounded, case["heads"], inputs["x224x224"], "official")["prenorm"]
     save_file({k: v.contiguous() for k, v in inputs.items()}, os.path.join(args.out, "inputs.safetensors"))
     save_file({k: v.contiguous() for k, v in refs.items()}, os.path.join(args.out, "refs.safetensors"))
     with open(os.path.join(args.out, "checks.json"), "w") as f:

@@ -93,6 +93,9 @@ pub fn read_tensors(path: &Path) -> Result<Vec<(String, Tensor)>> {
 /// behind tch's `loadz_multi`), so every storage layout torch writes is handled by torch.
 fn read_torch_zip(path: &Path) -> Result<Vec<(String, Tensor)>> {
     Tensor::loadz_multi(path).map_err(|e| {
+        // libtorch appends a C++ stack trace; its first line is the reason.
+        let e = e.to_string();
+        let e = e.lines().next().unwrap_or_default();
         BackboneError::format(
             path,
             format!(
