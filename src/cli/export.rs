@@ -61,6 +61,9 @@ pub struct EncodeArgs {
     /// Also write mask overlays (encode.png, encode.gif) into this directory.
     #[arg(long)]
     pub overlays: Option<PathBuf>,
+    /// Clips per forward pass (memory bound; results do not depend on it beyond float rounding).
+    #[arg(long, default_value_t = 8)]
+    pub batch: i64,
     /// `cpu` or `cuda`.
     #[arg(long, default_value = "cpu")]
     pub device: String,
@@ -83,7 +86,7 @@ pub fn run_encode(a: EncodeArgs) -> super::Exit {
     anyhow::ensure!(k >= 1, "--num-slots must be ≥ 1");
     let b = frames.size()[0];
     let noise = inputs::slot_noise(a.seed, b, k, spec.slots.dim);
-    let enc = encoder.encode(&frames, &noise)?;
+    let enc = encoder.encode_batched(&frames, &noise, a.batch)?;
     let meta = serde_json::json!({
         "checkpoint": a.checkpoint.display().to_string(), "num_slots": k, "seed": a.seed, "clips": labels,
         "resolution": res, "training": encoder.training(),

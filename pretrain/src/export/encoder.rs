@@ -94,6 +94,24 @@ impl Encoder {
     }
 }
 
+impl Encoder {
+    /// [`Self::encode`] over `batch` clips at a time (bounded memory for many images / clips); the noise
+    /// rows follow the clips, so the result equals one big call up to GEMM rounding.
+    pub fn encode_batched(&self, frames: &Tensor, noise: &Tensor, batch: i64) -> Result<Encoded> {
+        let (b, step) = (frames.size().first().copied().unwrap_or(0), batch.max(1));
+        if b == 0 {
+            return Err(ExportError::Input(format!("no clips to encode (frames {:?})", frames.size())));
+        }
+        let mut parts = Vec::new();
+        for start in (0..b).step_by(step as usize) {
+            let n = step.min(b - start);
+            parts.push(self.encode(&frames.narrow(0, start, n), &noise.narrow(0, start, n))?);
+        }
+        let cat = |f: fn(&Encoded) -> &Tensor| Tensor::cat(&parts.iter().map(f).collect::<Vec<_>>(), 0);
+        Ok(Encoded { slots: cat(|e| &e.slots), masks: cat(|e| &e.masks), sa_masks: cat(|e| &e.sa_masks) })
+    }
+}
+
 /// Moves every variable's tensor out of `tensors` (under `prefix`) into the variable, checking names and
 /// shapes; lists all missing / mis-shaped keys at once.
 fn copy_strict(vars: &std::collections::HashMap<String, Tensor>, tensors: &mut BTreeMap<String, Tensor>, prefix: &str, source: &Path) -> Result<()> {

@@ -55,10 +55,14 @@ pub fn load_shard_clips(root: &str, camera: Option<&str>, clip_len: usize, max_c
     let (mut clips, mut labels) = (Vec::new(), Vec::new());
     'shards: for (dataset, shard) in manifest.shards() {
         let reader = ShardReader::open(&loc, &shard.path).map_err(|e| ExportError::Input(e.to_string()))?;
-        for episode in reader.read_all_episodes().map_err(|e| ExportError::Input(e.to_string()))? {
+        // One episode at a time (only those long enough are read), so memory stays bounded by one episode.
+        for k in 0..shard.episode_frames.len() {
             if clips.len() >= max_clips {
                 break 'shards;
             }
+            let Some(rows) = shard.episode_rows(k).filter(|r| r.len() >= clip_len) else { continue };
+            let episodes = reader.read_episodes(rows).map_err(|e| ExportError::Input(e.to_string()))?;
+            let Some(episode) = episodes.first() else { continue };
             let cam = match camera {
                 Some(name) => episode.cameras.iter().find(|c| c.name == name),
                 None => episode.cameras.first(),
@@ -66,15 +70,8 @@ pub fn load_shard_clips(root: &str, camera: Option<&str>, clip_len: usize, max_c
             let Some(cam) = cam else {
                 return Err(ExportError::Input(format!("{}: episode {} has no camera {:?}", shard.path, episode.episode_index, camera.unwrap_or("(any)"))));
             };
-            if cam.frames.len() < clip_len {
-                continue;
-            }
             let name = format!("{dataset}/{}", episode.episode_index);
-            let frames = cam.frames[..clip_len]
-                .iter()
-                .enumerate()
-                .map(|(i, b)| decode_frame(b, &format!("{name} frame {i}"), resolution))
-                .collect::<Result<Vec<_>>>()?;
+            let frames = cam.frames.iter().take(clip_len).enumerate().map(|(i, b)| decode_frame(b, &format!("{name} frame {i}"), resolution)).collect::<Result<Vec<_>>>()?;
             clips.push(Tensor::stack(&frames, 0));
             labels.push(name);
         }

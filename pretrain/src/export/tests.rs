@@ -63,6 +63,9 @@ fn export_directory_round_trips_bit_exactly() {
     assert_eq!(a.slots.size(), [2, 3, 5, 8]);
     assert_eq!(a.masks.size(), [2, 3, 5, 4, 4]);
     assert!(a.slots.equal(&b.slots) && a.masks.equal(&b.masks) && a.sa_masks.equal(&b.sa_masks));
+    let one_by_one = loaded.encode_batched(&frames(), &noise, 1).unwrap();
+    let err = (&one_by_one.slots - &a.slots).abs().max().double_value(&[]);
+    assert!(err < 1e-5, "batched encode differs by {err}");
     let sums = a.masks.sum_dim_intlist(2, false, Kind::Float);
     assert!((sums - 1.0).abs().max().double_value(&[]) < 1e-5);
     let card = std::fs::read_to_string(dir.path().join("export").join(CARD_FILE)).unwrap();
