@@ -327,6 +327,55 @@ fn extra_feature(leaf: &Leaf, data: Data, t: usize, steps: &str) -> Feature {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::example::Example;
+    use crate::fixtures::{FixtureConfig, Schema};
+    use proptest::prelude::*;
+
+    /// One small real-shaped fixture record per schema, with its features spec and adapter.
+    fn samples() -> Vec<(Vec<u8>, FeaturesSpec, Adapter)> {
+        Schema::ALL
+            .iter()
+            .filter(|s| **s != Schema::Droid100)
+            .map(|&schema| {
+                let cfg = FixtureConfig { schema, height: 8, width: 8, steps_min: 2, steps_max: 3, ..FixtureConfig::default() };
+                let dir = tempfile::tempdir().unwrap();
+                crate::fixtures::write(&FixtureConfig { episodes: 0, ..cfg.clone() }, dir.path()).unwrap();
+                let spec = FeaturesSpec::parse("f", &std::fs::read(dir.path().join("features.json")).unwrap()).unwrap();
+                let kind = AdapterKind::for_dataset(schema.dataset()).unwrap();
+                let adapter = Adapter::new(kind, schema.dataset(), &spec, "f", None).unwrap();
+                let rec = Example::from_features(cfg.episode("train", 0).into_iter().map(|f| (f.key, f.value))).to_bytes();
+                (rec, spec, adapter)
+            })
+            .collect()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+        /// Corrupted episode records (byte flips, truncation) through protobuf decoding, shape checks and
+        /// every adapter: an error or an episode, never a panic.
+        #[test]
+        fn decode_path_never_panics(which in 0usize..4, flips in proptest::collection::vec((any::<usize>(), 1u8..=255), 1..6), cut in any::<usize>()) {
+            thread_local!(static SAMPLES: Vec<(Vec<u8>, FeaturesSpec, Adapter)> = samples());
+            SAMPLES.with(|s| {
+                let (rec, spec, adapter) = &s[which % s.len()];
+                let mut bytes = rec.clone();
+                for (at, x) in &flips { let i = at % bytes.len(); bytes[i] ^= x; }
+                bytes.truncate(bytes.len() - cut % (bytes.len() / 4 + 1));
+                let _ = Example::parse(bytes.into()).and_then(|ex| RawEpisode::decode(spec, ex.into_map())).and_then(|raw| adapter.episode(raw, 0));
+            });
+        }
+    }
+
+    #[test]
+    fn every_adapter_reads_its_fixture() {
+        for (rec, spec, adapter) in samples() {
+            let raw = RawEpisode::decode(&spec, Example::parse(rec.into()).unwrap().into_map()).unwrap();
+            let ep = adapter.episode(raw, 5).unwrap();
+            assert_eq!(ep.action.len(), ep.len() * 7);
+            assert_eq!(ep.state.len(), ep.len() * adapter.state_dim());
+            assert_eq!(ep.masks.len(), ep.cameras.len().min(3));
+        }
+    }
 
     #[test]
     fn rel2abs_matches_octo() {
