@@ -141,7 +141,7 @@ impl Dinov2Config {
         if self.native_grid <= 0 || self.mlp_hidden <= 0 || self.num_register_tokens < 0 {
             return bad(format!("native_grid, mlp_hidden must be positive and registers ≥ 0: {self:?}"));
         }
-        if !(self.layer_norm_eps > 0.0) {
+        if self.layer_norm_eps.is_nan() || self.layer_norm_eps <= 0.0 {
             return bad(format!("layer_norm_eps must be > 0, got {}", self.layer_norm_eps));
         }
         Ok(())
@@ -218,10 +218,10 @@ pub struct HfConfig {
 impl HfConfig {
     /// Takes heads and eps from config.json and cross-checks everything shapes already fixed.
     fn check_against(&self, cfg: &mut Dinov2Config) -> Result<()> {
-        if let Some(t) = &self.model_type {
-            if !t.starts_with("dinov2") {
-                return Err(BackboneError::Config(format!("config.json model_type `{t}` is not a DINOv2 model")));
-            }
+        if let Some(t) = &self.model_type
+            && !t.starts_with("dinov2")
+        {
+            return Err(BackboneError::Config(format!("config.json model_type `{t}` is not a DINOv2 model")));
         }
         if let Some(act) = &self.hidden_act {
             let ok = matches!(act.as_str(), "gelu") || (cfg.ffn == Ffn::Swiglu);
@@ -231,10 +231,10 @@ impl HfConfig {
         }
         let mut mismatch = Vec::new();
         let mut cmp = |name: &str, json: Option<i64>, weights: i64| {
-            if let Some(j) = json {
-                if j != weights {
-                    mismatch.push(format!("{name}: config.json {j} vs weights {weights}"));
-                }
+            if let Some(j) = json
+                && j != weights
+            {
+                mismatch.push(format!("{name}: config.json {j} vs weights {weights}"));
             }
         };
         cmp("hidden_size", self.hidden_size, cfg.embed_dim);
@@ -242,10 +242,10 @@ impl HfConfig {
         cmp("patch_size", self.patch_size, cfg.patch_size);
         cmp("image_size / patch_size", self.image_size.map(|s| s / cfg.patch_size.max(1)), cfg.native_grid);
         cmp("num_register_tokens", self.num_register_tokens.filter(|_| self.is_registers()), cfg.num_register_tokens);
-        if let Some(sw) = self.use_swiglu_ffn {
-            if sw != (cfg.ffn == Ffn::Swiglu) {
-                mismatch.push(format!("use_swiglu_ffn: config.json {sw} vs weights {:?}", cfg.ffn));
-            }
+        if let Some(sw) = self.use_swiglu_ffn
+            && sw != (cfg.ffn == Ffn::Swiglu)
+        {
+            mismatch.push(format!("use_swiglu_ffn: config.json {sw} vs weights {:?}", cfg.ffn));
         }
         if !mismatch.is_empty() {
             return Err(BackboneError::Config(format!("config.json disagrees with the weights: {}", mismatch.join("; "))));

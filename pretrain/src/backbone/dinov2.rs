@@ -377,10 +377,10 @@ impl Dinov2 {
 }
 
 fn concat(mut outs: Vec<Dinov2Output>) -> Dinov2Output {
-    if outs.len() == 1 {
-        if let Some(o) = outs.pop() {
-            return o;
-        }
+    if outs.len() == 1
+        && let Some(o) = outs.pop()
+    {
+        return o;
     }
     let grid = outs.first().map_or((0, 0), |o| o.grid);
     let cat = |f: &dyn Fn(&Dinov2Output) -> &Tensor| Tensor::cat(&outs.iter().map(f).collect::<Vec<_>>(), 0);

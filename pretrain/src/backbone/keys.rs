@@ -98,23 +98,24 @@ fn rename(name: &str) -> Renamed {
     if let Some((_, official)) = TOP_LEVEL.iter().find(|(from, _)| *from == name) {
         return Renamed::Plain((*official).to_string());
     }
-    if let Some(rest) = name.strip_prefix("encoder.layer.") {
-        if let Some((n, suffix)) = rest.split_once('.') {
-            let block = format!("blocks.{n}");
-            return match BLOCK.iter().find(|(from, _)| *from == suffix) {
-                Some((_, Target::Name(to))) => Renamed::Plain(format!("{block}.{to}")),
-                Some((_, Target::Qkv(part, field))) => Renamed::Qkv(block, *part, field),
-                None => Renamed::Plain(format!("{block}.{suffix}")), // norm1, norm2, mlp.fc1, mlp.fc2
-            };
-        }
+    if let Some(rest) = name.strip_prefix("encoder.layer.")
+        && let Some((n, suffix)) = rest.split_once('.')
+    {
+        let block = format!("blocks.{n}");
+        return match BLOCK.iter().find(|(from, _)| *from == suffix) {
+            Some((_, Target::Name(to))) => Renamed::Plain(format!("{block}.{to}")),
+            Some((_, Target::Qkv(part, field))) => Renamed::Qkv(block, *part, field),
+            None => Renamed::Plain(format!("{block}.{suffix}")), // norm1, norm2, mlp.fc1, mlp.fc2
+        };
     }
     // Official training checkpoints with `block_chunks > 0` nest blocks as `blocks.C.N.*`.
     if let Some(rest) = name.strip_prefix("blocks.") {
         let mut it = rest.splitn(3, '.');
-        if let (Some(c), Some(n), Some(suffix)) = (it.next(), it.next(), it.next()) {
-            if c.parse::<u32>().is_ok() && n.parse::<u32>().is_ok() {
-                return Renamed::Plain(format!("blocks.{n}.{suffix}"));
-            }
+        if let (Some(c), Some(n), Some(suffix)) = (it.next(), it.next(), it.next())
+            && c.parse::<u32>().is_ok()
+            && n.parse::<u32>().is_ok()
+        {
+            return Renamed::Plain(format!("blocks.{n}.{suffix}"));
         }
     }
     Renamed::Plain(name.to_string())
