@@ -107,7 +107,7 @@ impl ShardReader {
         serde_json::from_str(raw).map_err(|e| Error::json(&format!("{} ({})", self.url, writer::KV_CAMERAS), &e))
     }
 
-    fn projection(&self, columns: &[&str]) -> Result<ProjectionMask> {
+    fn projection(&self, columns: &[&str]) -> Result<(ProjectionMask, Vec<usize>)> {
         let schema = self.meta.schema();
         let mut roots = Vec::with_capacity(columns.len());
         for c in columns {
@@ -118,21 +118,24 @@ impl ShardReader {
             roots.push(i);
         }
         // Root indices, not dotted paths: our column names contain dots.
-        Ok(ProjectionMask::roots(self.meta.metadata().file_metadata().schema_descr(), roots))
+        roots.sort_unstable();
+        roots.dedup();
+        Ok((ProjectionMask::roots(self.meta.metadata().file_metadata().schema_descr(), roots.iter().copied()), roots))
     }
 
     /// Rows `rows` of `columns` (in schema order), fetching only the pages that hold them.
     pub fn read_rows(&self, rows: Range<usize>, columns: &[&str]) -> Result<RecordBatch> {
-        let mask = self.projection(columns)?;
-        self.read_selected(rows, mask)
+        let (mask, roots) = self.projection(columns)?;
+        self.read_selected(rows, mask, Some(&roots))
     }
 
     /// Rows `rows` of every column.
     pub fn read_rows_all(&self, rows: Range<usize>) -> Result<RecordBatch> {
-        self.read_selected(rows, ProjectionMask::all())
+        self.read_selected(rows, ProjectionMask::all(), None)
     }
 
-    fn read_selected(&self, rows: Range<usize>, mask: ProjectionMask) -> Result<RecordBatch> {
+    /// `roots`: the projected column indices (sorted), `None` for all columns.
+    fn read_selected(&self, rows: Range<usize>, mask: ProjectionMask, roots: Option<&[usize]>) -> Result<RecordBatch> {
         if rows.start > rows.end || rows.end > self.num_rows() {
             return Err(Error::shard(&self.url, format!("rows {}..{} out of range (file has {})", rows.start, rows.end, self.num_rows())));
         }
@@ -158,15 +161,12 @@ impl ShardReader {
             .build()
             .map_err(|e| Error::parquet(&self.url, e))?;
         let batches = self.drain(decoder)?;
-        let schema = match batches.first() {
-            Some(b) => b.schema(),
-            None => return self.empty_projection(rows),
+        let schema = match (batches.first(), roots) {
+            (Some(b), _) => b.schema(),
+            (None, Some(r)) => Arc::new(self.schema().project(r).map_err(|e| Error::arrow(&self.url, e))?),
+            (None, None) => self.schema(),
         };
         arrow::compute::concat_batches(&schema, &batches).map_err(|e| Error::arrow(&self.url, e))
-    }
-
-    fn empty_projection(&self, _rows: Range<usize>) -> Result<RecordBatch> {
-        Ok(RecordBatch::new_empty(self.schema()))
     }
 
     fn drain(&self, mut decoder: ParquetPushDecoder) -> Result<Vec<RecordBatch>> {
@@ -185,11 +185,14 @@ impl ShardReader {
 
     /// Streams the whole file row group by row group (bounded memory: one row group at a time).
     pub fn scan(&self, columns: Option<&[&str]>) -> Result<Scan<'_>> {
-        let mask = match columns {
-            Some(c) => self.projection(c)?,
-            None => ProjectionMask::all(),
+        let (mask, roots) = match columns {
+            Some(c) => {
+                let (m, r) = self.projection(c)?;
+                (m, Some(r))
+            }
+            None => (ProjectionMask::all(), None),
         };
-        Ok(Scan { reader: self, mask, next: 0 })
+        Ok(Scan { reader: self, mask, roots, next: 0 })
     }
 
     /// Episodes whose rows are `rows` (must start and end on episode boundaries).
@@ -208,6 +211,7 @@ impl ShardReader {
 pub struct Scan<'a> {
     reader: &'a ShardReader,
     mask: ProjectionMask,
+    roots: Option<Vec<usize>>,
     next: usize,
 }
 
@@ -217,7 +221,7 @@ impl Iterator for Scan<'_> {
         let r = self.reader;
         let (a, b) = (*r.row_group_starts.get(self.next)?, *r.row_group_starts.get(self.next + 1)?);
         self.next += 1;
-        Some(r.read_selected(a..b, self.mask.clone()))
+        Some(r.read_selected(a..b, self.mask.clone(), self.roots.as_deref()))
     }
 }
 

@@ -446,7 +446,8 @@ fn first_block(v: Values, n: usize) -> Values {
 
 /// Checks that a shard's schema has the standard columns with their contract types.
 pub(crate) fn check_standard(url: &str, schema: &Schema) -> Result<()> {
-    let expect: [(&str, fn(&DataType) -> bool); 7] = [
+    type Check = fn(&DataType) -> bool;
+    let expect: [(&str, Check); 7] = [
         (DATASET, |d| *d == DataType::Utf8),
         (EPISODE_INDEX, |d| *d == DataType::Int64),
         (FRAME_INDEX, |d| *d == DataType::Int64),

@@ -567,10 +567,8 @@ fn temp_sibling(dest: &Path, url: &str) -> Result<PathBuf> {
 fn commit_rename(tmp: &Path, dest: &Path, url: &str) -> Result<()> {
     std::fs::rename(tmp, dest).map_err(|e| io_err(url, e))?;
     // Make the rename itself durable (best effort: not every file system supports fsync on directories).
-    if let Some(parent) = dest.parent() {
-        if let Ok(d) = File::open(parent) {
-            let _ = d.sync_all();
-        }
+    if let Some(d) = dest.parent().and_then(|p| File::open(p).ok()) {
+        let _ = d.sync_all();
     }
     Ok(())
 }

@@ -147,10 +147,8 @@ impl ShardWriter {
         if ep.fps != self.info.fps {
             return Err(bad(format!("fps {} in a shard at {} fps", ep.fps, self.info.fps)));
         }
-        if let Some(&last) = self.episode_indices.last() {
-            if ep.episode_index <= last {
-                return Err(bad(format!("episode_index must increase within a shard (previous {last})")));
-            }
+        if let Some(&last) = self.episode_indices.last().filter(|&&last| ep.episode_index <= last) {
+            return Err(bad(format!("episode_index must increase within a shard (previous {last})")));
         }
         let ep_schema = schema::episode_schema(ep)?;
         let schema = match &self.schema {

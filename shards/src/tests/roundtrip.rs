@@ -117,6 +117,10 @@ fn selective_reads_fetch_only_the_needed_pages() {
     let e = r.read_rows(0..1, &["nope"]).unwrap_err().to_string();
     assert!(e.contains("no column `nope`; columns: dataset, episode_index"), "{e}");
     assert!(r.read_rows(0..401, &["task"]).is_err());
+    let empty = r.read_rows(5..5, &["task", "action"]).unwrap();
+    assert_eq!((empty.num_rows(), empty.num_columns()), (0, 2));
+    let scanned: usize = r.scan(Some(&["frame_index"])).unwrap().map(|b| b.unwrap().num_rows()).sum();
+    assert_eq!(scanned, 400);
 }
 
 #[test]

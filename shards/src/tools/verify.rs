@@ -127,7 +127,6 @@ fn check_contents(root: &Location, dataset: &str, d: &DatasetEntry, s: &ShardEnt
             order.push(ep.value(i), fr.value(i), problems);
         }
     }
-    order.finish();
     let want: Vec<(u64, u64)> = (0..s.episode_frames.len()).filter_map(|k| Some((s.episode_index(k)?, s.episode_frames[k]))).collect();
     if order.episodes != want {
         let first_diff = order.episodes.iter().zip(&want).position(|(a, b)| a != b).unwrap_or(order.episodes.len().min(want.len()));
@@ -170,10 +169,8 @@ impl OrderCheck {
                 }
             }
             prev => {
-                if let Some((e, _)) = prev {
-                    if ep < e {
-                        complain(format!("row {}: episode_index {ep} after {e} (not sorted)", self.row), &mut self.reported);
-                    }
+                if let Some((e, _)) = prev.filter(|(e, _)| ep < *e) {
+                    complain(format!("row {}: episode_index {ep} after {e} (not sorted)", self.row), &mut self.reported);
                 }
                 if frame != 0 {
                     complain(format!("row {}: episode {ep} starts at frame_index {frame}", self.row), &mut self.reported);
@@ -184,6 +181,4 @@ impl OrderCheck {
         }
         self.row += 1;
     }
-
-    fn finish(&mut self) {}
 }
