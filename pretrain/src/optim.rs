@@ -197,3 +197,53 @@ impl AdamW {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn schedules_follow_both_formulas() {
+        let mut s = ScheduleConfig { warmup_steps: 10, decay_steps: 100, decay_rate: 0.5, formula: DecayFormula::Videosaur };
+        assert_eq!(s.factor(0), 0.0);
+        assert_eq!(s.factor(5), 0.5);
+        assert_eq!(s.factor(10), 1.0);
+        assert!((s.factor(100) - 0.5).abs() < 1e-15); // 0.5^((100-10)/(100-10))
+        s.formula = DecayFormula::Ocl;
+        assert!((s.factor(110) - 0.5).abs() < 1e-15); // 0.5^((110-10)/100)
+        assert!((s.factor(60) - 0.5f64.powf(0.5)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn adamw_steps_match_torch_formula_and_state_round_trips() {
+        let cfg = OptimConfig { lr: 0.1, weight_decay: 0.01, grad_clip: 0.0, ..OptimConfig::default() };
+        let p = Tensor::from_slice(&[1.0f32, -2.0]).set_requires_grad(true);
+        let mut opt = AdamW::new(&cfg, BTreeMap::from([("w".to_string(), p.shallow_clone())]));
+        // Two steps with gradients g1 = (0.5, 0.5), g2 = (1, -1), computed by hand with torch.optim.AdamW's rule.
+        let mut expect = [1.0f64, -2.0];
+        let (mut m, mut v) = ([0.0f64; 2], [0.0f64; 2]);
+        for (t, g) in [[0.5f64, 0.5], [1.0, -1.0]].iter().enumerate() {
+            opt.zero_grad();
+            let gt = Tensor::from_slice(&[g[0] as f32, g[1] as f32]);
+            (&p * &gt).sum(Kind::Float).backward();
+            opt.step();
+            let t = (t + 1) as i32;
+            for i in 0..2 {
+                expect[i] *= 1.0 - 0.1 * 0.01;
+                m[i] = 0.9 * m[i] + 0.1 * g[i];
+                v[i] = 0.999 * v[i] + 0.001 * g[i] * g[i];
+                let denom = (v[i] / (1.0 - 0.999f64.powi(t))).sqrt() + 1e-8;
+                expect[i] -= 0.1 / (1.0 - 0.9f64.powi(t)) * m[i] / denom;
+            }
+        }
+        let got = Vec::<f32>::try_from(&p.detach()).unwrap();
+        for i in 0..2 {
+            assert!((got[i] as f64 - expect[i]).abs() < 1e-6, "{got:?} vs {expect:?}");
+        }
+        let saved: BTreeMap<String, Tensor> = opt.state_tensors().into_iter().collect();
+        let mut fresh = AdamW::new(&cfg, BTreeMap::from([("w".to_string(), p.shallow_clone())]));
+        fresh.load_state(opt.step, &saved).unwrap();
+        assert_eq!(fresh.step, 2);
+        assert!(fresh.load_state(2, &BTreeMap::new()).unwrap_err().contains("m.w"));
+    }
+}

@@ -32,17 +32,16 @@ pub struct SlotsArgs {
 
 pub fn run(c: Command) -> super::Exit {
     let Command::Slots(a) = c;
-    anyhow::ensure!(a.shards.is_empty(), "--shards: evaluating on other shard roots needs the shard clip loader, which the trainer does not use yet");
-    let opts = EvalOptions { checkpoint: a.checkpoint, num_slots: a.num_slots, batches: a.batches, device: super::pretrain::parse_device(&a.device)? };
+    let opts = EvalOptions { checkpoint: a.checkpoint, shards: a.shards, num_slots: a.num_slots, batches: a.batches, device: super::pretrain::parse_device(&a.device)? };
     let r = evaluate(&opts)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(std::process::ExitCode::SUCCESS);
     }
     println!("checkpoint {} (step {}), K = {}, {} held-out clips", r.checkpoint.display(), r.step, r.num_slots, r.model.clips);
-    println!("{:<22} {:>8} {:>8} {:>12}", "", "FG-ARI", "mBO", "video FG-ARI");
-    for (name, m) in [("model", &r.model), ("untrained model", &r.untrained), ("K vertical stripes", &r.stripes)] {
-        println!("{name:<22} {:>8.4} {:>8.4} {:>12.4}", m.fg_ari, m.mbo, m.video_fg_ari);
+    println!("{:<24} {:>8} {:>8} {:>12}", "", "FG-ARI", "mBO", "video FG-ARI");
+    for (name, m) in [("model (decoder masks)", &r.model), ("model (slot attention)", &r.slot_attention), ("untrained model", &r.untrained), ("K vertical stripes", &r.stripes)] {
+        println!("{name:<24} {:>8.4} {:>8.4} {:>12.4}", m.fg_ari, m.mbo, m.video_fg_ari);
     }
     Ok(std::process::ExitCode::SUCCESS)
 }

@@ -117,3 +117,6 @@ impl SlotModel {
         }
     }
 }
+
+#[cfg(test)]
+mod parity;

@@ -23,8 +23,7 @@ pub fn bench_train(cfg: &PretrainConfig, device: tch::Device, steps: u64) -> Res
     let mut clips = 0.0;
     for _ in 0..steps.max(1) {
         let r = t.train_step()?;
-        let _ = r;
-        clips += (cfg.data.synthetic.batch_size * cfg.optim.grad_accum) as f64;
+        clips += r.clips;
     }
     if let tch::Device::Cuda(i) = device {
         tch::Cuda::synchronize(i as i64);

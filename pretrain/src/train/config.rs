@@ -61,11 +61,14 @@ pub struct DataConfig {
     pub shards: Vec<String>,
     /// Procedural source settings.
     pub synthetic: SyntheticConfig,
+    /// Clip-loader settings for `source = "shards"` (clip length, resolution, batch size, holdout, …;
+    /// see shards/src/loader/config.rs). `normalize = false` gives [0, 1] frames for `color_patches`.
+    pub loader: spotlight_shards::loader::LoaderConfig,
 }
 
 impl Default for DataConfig {
     fn default() -> Self {
-        Self { source: DataSource::Synthetic, shards: Vec::new(), synthetic: SyntheticConfig::default() }
+        Self { source: DataSource::Synthetic, shards: Vec::new(), synthetic: SyntheticConfig::default(), loader: Default::default() }
     }
 }
 

@@ -18,6 +18,8 @@ pub const EVAL_NOISE_SEED: u64 = 0x5107;
 pub struct EvalOptions {
     /// Run directory (newest checkpoint) or a checkpoint directory.
     pub checkpoint: PathBuf,
+    /// Shard roots to evaluate on instead of the held-out part of the training data (`source = "shards"`).
+    pub shards: Vec<String>,
     /// Override K (all slots share one Gaussian, so any K works).
     pub num_slots: Option<i64>,
     /// Held-out batches to score.
@@ -30,8 +32,10 @@ pub struct EvalReport {
     pub checkpoint: PathBuf,
     pub step: u64,
     pub num_slots: i64,
-    /// The trained model's decoder masks.
+    /// The trained model's decoder masks (what the paper reports).
     pub model: SlotMetrics,
+    /// The trained model's last-frame slot-attention masks (diagnostic).
+    pub slot_attention: SlotMetrics,
     /// Same architecture with its initial (untrained, seed-equal) weights.
     pub untrained: SlotMetrics,
     /// A fixed partition of the frame into K vertical stripes of equal width.
@@ -62,7 +66,13 @@ fn stripes(k: i64, t: usize, h: usize, w: usize) -> Vec<u16> {
 pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     let dir = checkpoint::resolve(&opts.checkpoint)?;
     let ck = checkpoint::load(&dir)?;
-    let cfg: PretrainConfig = serde_json::from_value(ck.state["config"].clone()).map_err(|e| TrainError::ckpt(&dir, format!("config: {e}")))?;
+    let mut cfg: PretrainConfig = serde_json::from_value(ck.state["config"].clone()).map_err(|e| TrainError::ckpt(&dir, format!("config: {e}")))?;
+    if !opts.shards.is_empty() {
+        cfg.data.source = super::config::DataSource::Shards;
+        cfg.data.shards = opts.shards.clone();
+        // Other roots: score all their episodes, not just the ones held out by the training hash.
+        cfg.data.loader.holdout_fraction = 0.0;
+    }
     let step = ck.state["step"].as_u64().unwrap_or(0);
     let backbone = Backbone::new(&cfg.backbone, opts.device)?;
     let (io, grid) = io_dims(&cfg, &backbone)?;
@@ -83,16 +93,18 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     }
     let mut src = make_source(&cfg, true)?;
     let mut noise_rng = rng::Pcg::seed_from_u64(EVAL_NOISE_SEED);
-    let (mut m, mut u, mut s) = (SlotMetrics::default(), SlotMetrics::default(), SlotMetrics::default());
+    let (mut m, mut u, mut s, mut sa) = (SlotMetrics::default(), SlotMetrics::default(), SlotMetrics::default(), SlotMetrics::default());
     for _ in 0..opts.batches.max(1) {
         let clips = src.next_clips()?;
         let gt = clips.masks.as_ref().ok_or_else(|| TrainError::Data("evaluation needs ground-truth masks; the data source has none".into()))?;
         let noise = rng::normal_tensor(&mut noise_rng, &[clips.b as i64, k, cfg.model.slot_dim]);
         let plane = clips.t * clips.h * clips.w;
         let base = stripes(k, clips.t, clips.h, clips.w);
-        for (model, acc) in [(&trained, &mut m), (&untrained, &mut u)] {
-            let (out, _) = tch::no_grad(|| forward(model, &backbone, &clips, &noise, opts.device, Kind::Float));
-            let labels = masks_to_labels(&out.masks, grid, (clips.h as i64, clips.w as i64));
+        let size = (clips.h as i64, clips.w as i64);
+        let (out, _) = tch::no_grad(|| forward(&trained, &backbone, &clips, &noise, opts.device, Kind::Float));
+        let (out0, _) = tch::no_grad(|| forward(&untrained, &backbone, &clips, &noise, opts.device, Kind::Float));
+        for (masks, acc) in [(&out.masks, &mut m), (&out.sa_masks, &mut sa), (&out0.masks, &mut u)] {
+            let labels = masks_to_labels(masks, grid, size);
             for i in 0..clips.b {
                 acc.add_clip(&gt[i * plane..(i + 1) * plane], &labels[i * plane..(i + 1) * plane], clips.t);
             }
@@ -101,7 +113,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
             s.add_clip(&gt[i * plane..(i + 1) * plane], &base, clips.t);
         }
     }
-    Ok(EvalReport { checkpoint: dir, step, num_slots: k, model: m, untrained: u, stripes: s })
+    Ok(EvalReport { checkpoint: dir, step, num_slots: k, model: m, slot_attention: sa, untrained: u, stripes: s })
 }
 
 /// `spotlight viz`: mask pictures of `clips` held-out clips into `out`. Returns the files written.
@@ -110,6 +122,7 @@ pub fn write_viz(checkpoint_path: &Path, out: &Path, num_slots: Option<i64>, cli
     let ck = checkpoint::load(&dir)?;
     let mut cfg: PretrainConfig = serde_json::from_value(ck.state["config"].clone()).map_err(|e| TrainError::ckpt(&dir, format!("config: {e}")))?;
     cfg.data.synthetic.batch_size = clips.max(1);
+    cfg.data.loader.batch_size = clips.max(1);
     let backbone = Backbone::new(&cfg.backbone, device)?;
     let (io, grid) = io_dims(&cfg, &backbone)?;
     let mut vs = nn::VarStore::new(device);

@@ -10,6 +10,7 @@ pub mod error;
 pub mod eval;
 pub mod events;
 pub mod rng;
+pub mod shards;
 pub mod synthetic;
 
 pub use config::PretrainConfig;
@@ -50,6 +51,9 @@ pub struct StepReport {
     pub lr: f64,
     pub grad_norm: f64,
     pub clips_per_s: f64,
+    /// Clips consumed by this step (all micro-batches).
+    #[serde(skip)]
+    pub clips: f64,
 }
 
 /// How a run ended.
@@ -68,15 +72,16 @@ pub fn make_source(cfg: &PretrainConfig, holdout: bool) -> Result<Box<dyn ClipSo
             let split = if holdout { synthetic::Split::Holdout } else { synthetic::Split::Train };
             Ok(Box::new(synthetic::SyntheticSource::new(&cfg.data.synthetic, split)?))
         }
-        DataSource::Shards => Err(TrainError::Data(
-            "data.source = \"shards\": the shard clip loader is not wired into the trainer yet".into(),
-        )),
+        DataSource::Shards => Ok(Box::new(shards::ShardSource::new(&cfg.data.loader, &cfg.data.shards, holdout)?)),
     }
 }
 
 /// Frame size (H, W) the config's data source produces.
 pub fn frame_size(cfg: &PretrainConfig) -> (i64, i64) {
-    let r = cfg.data.synthetic.resolution as i64;
+    let r = match cfg.data.source {
+        DataSource::Synthetic => cfg.data.synthetic.resolution as i64,
+        DataSource::Shards => cfg.data.loader.resolution as i64,
+    };
     (r, r)
 }
 
@@ -233,7 +238,7 @@ impl Trainer {
         }
         let lr = self.opt.step();
         let dt = t0.elapsed().as_secs_f64().max(1e-9);
-        Ok(StepReport { step, loss, loss_feature: lf, loss_similarity: ls, lr, grad_norm, clips_per_s: clips as f64 / dt })
+        Ok(StepReport { step, loss, loss_feature: lf, loss_similarity: ls, lr, grad_norm, clips_per_s: clips as f64 / dt, clips: clips as f64 })
     }
 
     /// Trains until `steps` optimizer steps are done (or the stop flag is set), logging and

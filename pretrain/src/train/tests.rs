@@ -100,8 +100,38 @@ fn non_finite_loss_stops_and_keeps_last_good_checkpoint() {
 fn changing_k_at_inference_and_eval_runs() {
     let tmp = tempfile::tempdir().unwrap();
     Trainer::new(small_config(), opts(tmp.path(), false)).unwrap().run(3, |_| {}).unwrap();
-    let r = evaluate(&EvalOptions { checkpoint: tmp.path().into(), num_slots: Some(7), batches: 1, device: Device::Cpu }).unwrap();
+    let r = evaluate(&EvalOptions { checkpoint: tmp.path().into(), shards: Vec::new(), num_slots: Some(7), batches: 1, device: Device::Cpu }).unwrap();
     assert_eq!(r.num_slots, 7);
     assert_eq!(r.model.clips, 4);
     assert!((0.0..=1.0).contains(&r.model.mbo));
+}
+
+/// Learning test on configs/pretrain/tiny.toml (procedural clips, colour-patch backbone; ~2.5 CPU-minutes):
+/// the feature-reconstruction loss must fall to under half its initial value (measured: 0.0193 → 0.0064).
+/// Held-out FG-ARI / mBO are computed and printed next to the untrained model and a K-stripe partition, but
+/// NOT asserted: in this budget the decoder collapses to one slot explaining the frame (measured FG-ARI 0.015
+/// vs untrained 0.012 vs stripes 0.283), so object binding is not shown yet (see docs/configs.md).
+#[test]
+fn tiny_config_loss_falls() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/pretrain/tiny.toml");
+    let cfg = PretrainConfig::load(&path).unwrap();
+    let steps = cfg.train.steps;
+    let tmp = tempfile::tempdir().unwrap();
+    let mut t = Trainer::new(cfg, opts(tmp.path(), false)).unwrap();
+    let (mut first, mut last) = (Vec::new(), Vec::new());
+    t.run(steps, |r| {
+        if r.step <= 20 {
+            first.push(r.loss)
+        }
+        if r.step > steps - 20 {
+            last.push(r.loss)
+        }
+    })
+    .unwrap();
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let r = evaluate(&EvalOptions { checkpoint: tmp.path().into(), shards: Vec::new(), num_slots: None, batches: 4, device: Device::Cpu }).unwrap();
+    eprintln!("loss {:.5} -> {:.5}; eval {}", mean(&first), mean(&last), serde_json::to_string(&r).unwrap_or_default());
+    assert!(mean(&last) < 0.5 * mean(&first), "loss did not halve: {} -> {}", mean(&first), mean(&last));
+    assert_eq!(r.model.clips, 64);
+    assert!(tmp.path().join("viz").join(format!("step-{steps:08}.png")).is_file());
 }
