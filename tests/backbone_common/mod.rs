@@ -18,22 +18,31 @@ pub fn python() -> PathBuf {
     py
 }
 
-/// Runs tests/python/ref_backbone.py for `case` once per test process; returns its output directory.
+/// Runs tests/python/ref_backbone.py for `case` once per test process; returns its output directory
+/// `<CARGO_TARGET_TMPDIR>/backbone_ref/<case>-<pid>` (dirs of finished processes are removed first, so the
+/// ~350 MB of the B/14 case do not pile up).
 pub fn reference(case: &'static str) -> &'static Path {
-    static DIRS: OnceLock<std::sync::Mutex<HashMap<&'static str, &'static tempfile::TempDir>>> = OnceLock::new();
+    static DIRS: OnceLock<std::sync::Mutex<HashMap<&'static str, &'static Path>>> = OnceLock::new();
     let mut dirs = DIRS.get_or_init(Default::default).lock().unwrap_or_else(|e| e.into_inner());
-    let dir = dirs.entry(case).or_insert_with(|| {
-        let dir: &'static tempfile::TempDir = Box::leak(Box::new(tempfile::tempdir().unwrap()));
+    dirs.entry(case).or_insert_with(|| {
+        let base = PathBuf::from(env!("CARGO_TARGET_TMPDIR")).join("backbone_ref");
+        for e in std::fs::read_dir(&base).into_iter().flatten().flatten() {
+            let name = e.file_name().to_string_lossy().into_owned();
+            let pid = name.rsplit('-').next().unwrap_or_default();
+            if !Path::new("/proc").join(pid).exists() {
+                let _ = std::fs::remove_dir_all(e.path());
+            }
+        }
+        let dir: &'static Path = Box::leak(base.join(format!("{case}-{}", std::process::id())).into_boxed_path());
         let out = std::process::Command::new(python())
             .arg(repo().join("tests/python/ref_backbone.py"))
             .args(["--case", case, "--out"])
-            .arg(dir.path())
+            .arg(dir)
             .output()
             .expect("running ref_backbone.py");
         assert!(out.status.success(), "ref_backbone.py --case {case} failed:\n{}", String::from_utf8_lossy(&out.stderr));
         dir
-    });
-    dir.path()
+    })
 }
 
 pub fn load_st(path: &Path) -> HashMap<String, Tensor> {
