@@ -86,6 +86,10 @@ fn write_into(parts: &Parts, dir: &Path) -> Result<ExportSummary> {
     Ok(ExportSummary { dir: dir.to_path_buf(), tensors: parts.tensors.len(), bytes, sha256, steps: parts.training["steps"].clone() })
 }
 
+fn json<T: serde::Serialize>(v: &T) -> String {
+    serde_json::to_string(v).map(|s| s.trim_matches('"').to_string()).unwrap_or_default()
+}
+
 /// `README.md`: what the encoder is, what it was trained on, how well it did, how to load it.
 pub fn model_card(doc: &ExportDoc) -> String {
     let m = &doc.model;
@@ -99,7 +103,7 @@ pub fn model_card(doc: &ExportDoc) -> String {
     let mut s = format!(
         "# {name}\n\nFrozen backbone → slot attention {kind}; K = {k} slots of dim {d} (K can be changed at call time).\n\n\
          | | |\n|---|---|\n| input | {h}×{w} RGB, mean {mean:?}, std {std:?} |\n| backbone | {backbone} |\n\
-         | slot attention | {i0} iterations on frame 0, {i1} after |\n| decoder | {dec} |\n| numerics | {num:?} |\n\
+         | slot attention | {i0} iterations on frame 0, {i1} after |\n| decoder | {dec} |\n| numerics | `{num}` |\n\
          | training data | {mix} |\n| training steps | {steps} |\n",
         name = field("name"),
         k = m.slots.num_slots,
@@ -110,13 +114,17 @@ pub fn model_card(doc: &ExportDoc) -> String {
         std = m.input.std,
         i0 = m.corrector.iters_first,
         i1 = m.corrector.iters,
-        dec = m.decoder.as_ref().map_or("not exported".into(), |d| format!("{:?}", d.kind)),
-        num = m.numerics,
+        dec = m.decoder.as_ref().map_or("not exported".into(), |d| json(&d.kind)),
+        num = json(&m.numerics),
         mix = field("mixture"),
         steps = field("steps"),
     );
     if let Some(metrics) = t.get("metrics").and_then(|v| v.as_object()) {
         for (k, v) in metrics {
+            let v = match v.as_f64() {
+                Some(x) if !v.is_i64() && !v.is_u64() => format!("{x:.5}"),
+                _ => v.to_string(),
+            };
             s.push_str(&format!("| {k} | {v} |\n"));
         }
     }
