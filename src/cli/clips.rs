@@ -228,6 +228,7 @@ pub fn run_bench(a: BenchArgs) -> super::Exit {
         emit(&format!("  loader: {:8.1} clips/s  {:8.1} frames/s  {:8.1} frames/s/core", r.loader_clips_per_s, r.loader_frames_per_s, r.loader_frames_per_s_per_core))?;
         emit(&format!("  floor (decode+resize, 1 thread, frames in memory): {:8.1} frames/s", r.floor_frames_per_s))?;
         emit(&format!("  ratio loader/core ÷ floor: {:.2}", r.ratio_to_floor))?;
+        emit(&format!("  read {:.1} MB from storage for {:.1} MB of encoded frames", r.loader_bytes_read as f64 / 1e6, r.encoded_bytes as f64 / 1e6))?;
         emit(&format!("  peak RSS: {}", rss.map_or("n/a".into(), |m| format!("{m:.0} MiB"))))?;
     }
     Ok(ExitCode::SUCCESS)

@@ -30,6 +30,8 @@ pub struct BenchReport {
     pub ratio_to_floor: f64,
     /// Bytes of encoded frames decoded.
     pub encoded_bytes: u64,
+    /// Bytes the loader fetched from storage (footers, offset indexes, the pages of its clips' rows).
+    pub loader_bytes_read: u64,
 }
 
 /// Runs `clips` clips through a fresh loader (rounded up to whole batches), then the floor over the same frames.
@@ -37,6 +39,7 @@ pub fn bench(config: &LoaderConfig, roots: &[Location], mixture: Option<&Mixture
     let batches = clips.div_ceil(config.batch_size).max(1);
     let clips = batches * config.batch_size;
 
+    let io_before: u64 = roots.iter().map(|r| r.io_stats().bytes).sum();
     let start = Instant::now();
     let mut loader = ClipLoader::new(config.clone(), roots, mixture)?;
     for _ in 0..batches {
@@ -46,6 +49,7 @@ pub fn bench(config: &LoaderConfig, roots: &[Location], mixture: Option<&Mixture
     }
     let loader_seconds = start.elapsed().as_secs_f64();
     drop(loader);
+    let loader_bytes_read = roots.iter().map(|r| r.io_stats().bytes).sum::<u64>() - io_before;
 
     // The same clips again, encoded bytes only (the stream is deterministic).
     let o = open::open_roots(config, roots, mixture)?;
@@ -80,5 +84,6 @@ pub fn bench(config: &LoaderConfig, roots: &[Location], mixture: Option<&Mixture
         floor_frames_per_s,
         ratio_to_floor: per_core / floor_frames_per_s,
         encoded_bytes: encoded.iter().map(|b| b.len() as u64).sum(),
+        loader_bytes_read,
     })
 }

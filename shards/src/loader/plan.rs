@@ -101,7 +101,7 @@ pub fn make_plan(cfg: &LoaderConfig, sources: Vec<DatasetSource>, w: &Weights) -
         datasets.push(idx);
     }
     let total: f64 = probabilities.iter().sum();
-    if datasets.is_empty() || !(total > 0.0) {
+    if datasets.is_empty() || total.partial_cmp(&0.0) != Some(std::cmp::Ordering::Greater) {
         return Err(LoaderError::Plan(format!("{}: no dataset with a positive weight (roots hold: {})", w.origin, known())));
     }
     for (p, s) in probabilities.iter_mut().zip(&mut summary) {

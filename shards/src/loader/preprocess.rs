@@ -83,20 +83,23 @@ pub fn mask_nearest(mask: &Pixels, cb: &CropBox, res: u32, flip: bool, dst: &mut
 
 /// Interleaved RGB (res × res) → planar [3, res, res] u8, flipped when asked.
 pub fn write_planar_u8(rgb: &[u8], res: usize, flip: bool, dst: &mut [u8]) {
-    planar(rgb, res, flip, |c, i, v| dst[c * res * res + i] = v);
+    planar(rgb, res, flip, dst, |_, v| v);
 }
 
 /// Interleaved RGB → planar [3, res, res] f32 through a per-channel lookup table (see [`f32_lut`]).
 pub fn write_planar_f32(rgb: &[u8], res: usize, flip: bool, lut: &[[f32; 256]; 3], dst: &mut [f32]) {
-    planar(rgb, res, flip, |c, i, v| dst[c * res * res + i] = lut[c][v as usize]);
+    planar(rgb, res, flip, dst, |c, v| lut[c][v as usize]);
 }
 
-fn planar(rgb: &[u8], res: usize, flip: bool, mut put: impl FnMut(usize, usize, u8)) {
-    for (p, px) in rgb.chunks_exact(3).enumerate() {
-        let (y, x) = (p / res, p % res);
-        let i = y * res + if flip { res - 1 - x } else { x };
-        for c in 0..3 {
-            put(c, i, px[c]);
+fn planar<T>(rgb: &[u8], res: usize, flip: bool, dst: &mut [T], f: impl Fn(usize, u8) -> T) {
+    let (r, rest) = dst.split_at_mut(res * res);
+    let (g, b) = rest.split_at_mut(res * res);
+    for (y, row) in rgb.chunks_exact(3 * res).enumerate() {
+        for (x, px) in row.chunks_exact(3).enumerate() {
+            let i = y * res + if flip { res - 1 - x } else { x };
+            r[i] = f(0, px[0]);
+            g[i] = f(1, px[1]);
+            b[i] = f(2, px[2]);
         }
     }
 }

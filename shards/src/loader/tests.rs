@@ -293,10 +293,10 @@ fn corrupt_frames_and_misplaced_rows_name_the_row() {
     let url = "mem://a/0.parquet".to_string();
     let b = f.rows.0[&url].clone();
     let mut cols: Vec<ArrayRef> = b.columns().to_vec();
-    for c in 5..7 {
-        let mut vals: Vec<Vec<u8>> = (0..b.num_rows()).map(|r| cols[c].as_any().downcast_ref::<LargeBinaryArray>().unwrap().value(r).to_vec()).collect();
+    for col in &mut cols[5..7] {
+        let mut vals: Vec<Vec<u8>> = (0..b.num_rows()).map(|r| col.as_any().downcast_ref::<LargeBinaryArray>().unwrap().value(r).to_vec()).collect();
         vals[13] = b"\xFF\xD8\xFF\xE0 truncated".to_vec();
-        cols[c] = Arc::new(LargeBinaryArray::from_iter_values(vals.iter()));
+        *col = Arc::new(LargeBinaryArray::from_iter_values(vals.iter()));
     }
     let mut rows = f.rows.0.clone();
     rows.insert(url.clone(), RecordBatch::try_new(b.schema(), cols).unwrap());
