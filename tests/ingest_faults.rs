@@ -112,7 +112,7 @@ fn wrong_features_json() {
     // Any other key: every record is checked against it.
     let (dir, offs, _) = source();
     edit_features(dir.path(), "language_embedding", &["256"]);
-    assert_fails(dir.path(), &format!("record at byte 0: key `steps/language_embedding`: declared float32[256] expects T = "), &[]);
+    assert_fails(dir.path(), "record at byte 0: key `steps/language_embedding`: declared float32[256] expects T = ", &[]);
     let reason = "key `steps/language_embedding`: declared float32[256]";
     assert_skips(dir.path(), &[(offs[0], reason), (offs[1], reason), (offs[2], reason), (offs[3], reason)], &[], &[]);
 }

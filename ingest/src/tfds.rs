@@ -461,7 +461,7 @@ fn decode_leaf(leaf: &Leaf, feature: Feature, t: usize) -> std::result::Result<D
         None => {
             // Episode-level tensor with an unknown dimension: any multiple of the known dims.
             let known: usize = leaf.shape.iter().flatten().product();
-            if known > 0 && count % known != 0 {
+            if known > 0 && !count.is_multiple_of(known) {
                 decode_bail!("key `{key}`: declared {} expects a multiple of {known} values, got {count}", leaf.describe());
             }
         }
@@ -510,7 +510,7 @@ fn decode_blobs(leaf: &Leaf, dtype: Dtype, enc: Encoding, blobs: Vec<Bytes>) -> 
             if n != elems * size {
                 decode_bail!("key `{key}` value {i}: {} expects {} bytes, got {n}", leaf.describe(), elems * size);
             }
-        } else if n % size != 0 {
+        } else if !n.is_multiple_of(size.max(1)) {
             decode_bail!("key `{key}` value {i}: {n} bytes is not a multiple of {size}");
         }
     }

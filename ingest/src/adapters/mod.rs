@@ -306,8 +306,8 @@ fn extra_feature(leaf: &Leaf, data: Data, t: usize, steps: &str) -> Feature {
         LeafKind::Tensor { .. } => {
             // Unknown dimensions (episode-level only) are resolved from the value count.
             let known: usize = leaf.shape.iter().flatten().product();
-            let per_block = if blocks == 0 { 0 } else { data.len() / blocks };
-            let unknown = if known == 0 { 0 } else { per_block / known };
+            let per_block = data.len().checked_div(blocks).unwrap_or(0);
+            let unknown = per_block.checked_div(known).unwrap_or(0);
             leaf.shape.iter().map(|d| d.unwrap_or(unknown)).collect()
         }
     };
