@@ -9,10 +9,10 @@ rm -rf "$OUT"; mkdir -p "$OUT"
 
 echo "== 1. generate RLDS fixtures (TFDS-exact TFRecords with rendered scenes + instance masks)"
 for schema in droid bridge fractal; do
-  $S fixtures rlds --schema "$schema" --out "$OUT/rlds" --episodes 8 --seed 7
+  $S fixtures rlds --schema "$schema" --out "$OUT/rlds/$schema" --episodes 8 --seed 7
 done
 echo "== 2. ingest each into one shard root"
-for d in "$OUT"/rlds/*/*/; do
+for d in "$OUT"/rlds/*/; do
   $S ingest --source "$d" --out "$OUT/shards"
 done
 echo "== 3. inspect + verify"

@@ -34,6 +34,8 @@ pub const KV_SOURCE: &str = "spotlight.source";
 pub const KV_CAMERAS: &str = "spotlight.cameras";
 pub const KV_ADAPTER: &str = "spotlight.adapter";
 pub const KV_HUGGINGFACE: &str = "huggingface";
+/// Rows per data page of image/mask columns: a clip read fetches at most a few frames it does not need.
+const FRAMES_PER_IMAGE_PAGE: usize = 4;
 
 /// How shards are encoded.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -213,6 +215,9 @@ impl ShardWriter {
             .set_max_row_group_row_count(None) // row groups are cut by `write_batch`, between episodes
             .set_max_row_group_bytes(None)
             .set_data_page_size_limit(self.opts.page_bytes)
+            // Page limits are only checked between write batches; a small batch lets image pages end every
+            // few frames, so the loader's row selection fetches a clip's frames, not ~1 MiB pages around them.
+            .set_write_batch_size(FRAMES_PER_IMAGE_PAGE)
             .set_offset_index_disabled(false)
             .set_key_value_metadata(Some(kv.into_iter().map(|(k, v)| KeyValue::new(k, v)).collect()));
         for f in schema.fields() {
@@ -222,6 +227,7 @@ impl ShardWriter {
                 b = b
                     .set_column_compression(col.clone(), Compression::UNCOMPRESSED)
                     .set_column_dictionary_enabled(col.clone(), false)
+                    .set_column_data_page_row_count_limit(col.clone(), FRAMES_PER_IMAGE_PAGE)
                     .set_column_statistics_enabled(col, EnabledStatistics::None);
             }
         }
