@@ -1,13 +1,16 @@
 //! End-to-end: `spotlight embed` through a hub id in a fake HF cache (laid out like `huggingface_hub`'s,
 //! filled from the reference model's `save_pretrained` files), and `spotlight features` → cache reader
-//! round trip, resume and f16.
+//! round trip, resume, f16, roots addressed by `file://` URL and through an object store, and weights
+//! overwritten in place.
 
 mod backbone_common;
 
-use backbone_common::{assert_close, load_st, python, reference, repo};
+use backbone_common::{assert_close, load_st, max_abs, python, reference, repo};
 use spotlight_pretrain::backbone::preprocess::Crop;
 use spotlight_pretrain::backbone::{Dinov2, Layer};
-use spotlight_pretrain::features::{self, FeatureCache};
+use spotlight_pretrain::features::{self, FeatureCache, FeatureConfig};
+use spotlight_shards::Location;
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -76,8 +79,30 @@ fn shard_root() -> tempfile::TempDir {
 }
 
 fn build_cache(model: &Path, shards: &Path, out: &Path, dtype: &str) -> String {
-    let args = ["features", "--backbone", model.to_str().unwrap(), "--device", "cpu", "--shards", shards.to_str().unwrap(), "--out", out.to_str().unwrap(), "--resolution", "56", "--dtype", dtype, "--batch", "3", "--chunk-frames", "6"];
+    build_cache_from(model, shards.to_str().unwrap(), out, dtype)
+}
+
+/// `shards`: a path or URL, passed to `--shards` as is.
+fn build_cache_from(model: &Path, shards: &str, out: &Path, dtype: &str) -> String {
+    let args = ["features", "--backbone", model.to_str().unwrap(), "--device", "cpu", "--shards", shards, "--out", out.to_str().unwrap(), "--resolution", "56", "--dtype", dtype, "--batch", "3", "--chunk-frames", "6"];
     ok(spotlight(&args, &[]))
+}
+
+/// Every chunk's tensors by chunk path, for bit-exact comparisons of two caches.
+fn chunk_tensors(cache: &Path) -> Vec<(String, HashMap<String, tch::Tensor>)> {
+    let m = FeatureCache::open(cache).unwrap().manifest().clone();
+    m.chunks.iter().map(|c| (c.path.clone(), load_st(&cache.join(&c.path)))).collect()
+}
+
+fn assert_same_chunks(what: &str, a: &Path, b: &Path) {
+    let (a, b) = (chunk_tensors(a), chunk_tensors(b));
+    assert_eq!(a.iter().map(|c| &c.0).collect::<Vec<_>>(), b.iter().map(|c| &c.0).collect::<Vec<_>>(), "{what}: chunk lists differ");
+    assert_eq!(a.len(), 6, "{what}");
+    for ((path, x), (_, y)) in a.iter().zip(&b) {
+        for name in ["features", "cls", "episode_index", "frame_index"] {
+            assert_eq!(max_abs(&x[name], &y[name]), 0.0, "{what}: {path} `{name}` differs");
+        }
+    }
 }
 
 #[test]
@@ -124,4 +149,71 @@ fn feature_cache_round_trips_resumes_and_stores_f16() {
     let bound = (b.abs() * (1.0 / 2048.0) + 1e-3).to_kind(tch::Kind::Double);
     let excess = ((&a - &b).abs().to_kind(tch::Kind::Double) - bound).max().double_value(&[]);
     assert!(excess <= 0.0, "f16 cache exceeds f16 rounding by {excess}");
+}
+
+#[test]
+fn feature_cache_reads_file_urls_and_object_stores_like_local_paths() {
+    let model_dir = reference("small").join("hf");
+    let shards = shard_root();
+    let out = tempfile::tempdir().unwrap();
+    let local = out.path().join("local");
+    build_cache(&model_dir, shards.path(), &local, "f32");
+
+    // `--shards file:///abs/path`: the same chunks, bit for bit.
+    let url = format!("file://{}", std::fs::canonicalize(shards.path()).unwrap().display());
+    let via_url = out.path().join("url");
+    let printed = build_cache_from(&model_dir, &url, &via_url, "f32");
+    assert!(printed.contains("40 frames in 6 chunks (6 written, 0 already done)"), "{printed}");
+    assert_same_chunks("file:// root", &local, &via_url);
+
+    // The root copied into an object store (object_store's in-memory backend: the code path of gs://,
+    // s3:// and http(s):// roots, ranged reads included).
+    let store = Location::in_memory();
+    for entry in ["manifest.json", "toy/train/toy-train-00000-of-00002.parquet", "toy/train/toy-train-00001-of-00002.parquet"] {
+        store.put_atomic(entry, bytes::Bytes::from(std::fs::read(shards.path().join(entry)).unwrap())).unwrap();
+    }
+    let model = Dinov2::load(model_dir.to_str().unwrap(), tch::Device::Cpu, tch::Kind::Float).unwrap();
+    let cfg = FeatureConfig { backbone: model_dir.display().to_string(), resolution: 56, dtype: features::CacheDtype::F32, batch: 3, chunk_frames: 6, ..Default::default() };
+    let via_store = out.path().join("store");
+    let s = features::build(&cfg, &model, &store, &via_store).unwrap();
+    assert_eq!((s.chunks_written, s.frames_computed, s.frames_total), (6, 40, 40));
+    assert!(store.io_stats().requests > 0);
+    assert_same_chunks("object-store root", &local, &via_store);
+    assert_eq!(FeatureCache::open(&via_store).unwrap().manifest().source, "memory://");
+}
+
+#[test]
+fn feature_cache_fingerprints_weight_contents_not_paths() {
+    let shards = shard_root();
+    let tmp = tempfile::tempdir().unwrap();
+    let model_dir = tmp.path().join("model");
+    std::fs::create_dir_all(&model_dir).unwrap();
+    for f in ["config.json", "model.safetensors"] {
+        std::fs::copy(reference("small").join("hf").join(f), model_dir.join(f)).unwrap();
+    }
+    let cache = tmp.path().join("cache");
+    build_cache(&model_dir, shards.path(), &cache, "f32");
+
+    // The same weights under another path: every chunk is still valid.
+    let again = build_cache(&reference("small").join("hf"), shards.path(), &cache, "f32");
+    assert!(again.contains("(0 written, 6 already done)"), "{again}");
+
+    // Weights overwritten in place (same path, same architecture): every chunk is recomputed, and the
+    // cache then holds the new model's features.
+    let weights = model_dir.join("model.safetensors");
+    let mut tensors = load_st(&weights);
+    let name = tensors.keys().find(|k| k.ends_with("cls_token")).cloned().expect("a cls_token tensor");
+    let scaled = &tensors[&name] * 2.0;
+    tensors.insert(name, scaled);
+    let named: Vec<(&str, &tch::Tensor)> = tensors.iter().map(|(k, v)| (k.as_str(), v)).collect();
+    spotlight_pretrain::backbone::st_io::write(&weights, &named, HashMap::new()).unwrap();
+    let rebuilt = build_cache(&model_dir, shards.path(), &cache, "f32");
+    assert!(rebuilt.contains("(6 written, 0 already done)"), "{rebuilt}");
+
+    let model = Dinov2::load(model_dir.to_str().unwrap(), tch::Device::Cpu, tch::Kind::Float).unwrap();
+    let files: Vec<PathBuf> = (0..6).map(|f| shards.path().join(format!("frames/image_0/4_{f}.png"))).collect();
+    let (direct, cls) = features::embed_files(&model, &files, 56, Crop::Center, Layer::Prenorm).unwrap();
+    let cached = FeatureCache::open(&cache).unwrap().frames("toy", "image_0", 4, &[0, 1, 2, 3, 4, 5]).unwrap();
+    assert_close("rebuilt cache", &cached.features, &direct, 1e-4);
+    assert_close("rebuilt cache cls", &cached.cls, &cls, 1e-4);
 }

@@ -12,14 +12,22 @@
 //! a chunk whose fingerprint matches is skipped (resume), anything else is recomputed. Every file is
 //! written under a temporary name and renamed.
 //!
-//! Shard reading is minimal glue over `parquet` (manifest subset + the key and image columns of
-//! docs/shards.md): `shards::reader` did not exist yet when this was written.
+//! The source is read through the shards crate: `shards::manifest` for manifest.json, a
+//! `shards::storage::Location` for the root (local path, file://, gs://, s3://, http(s)://) and
+//! `shards::reader::ShardReader` for selective reads of the key + image columns.
 
 use crate::backbone::error::{BackboneError, Result, TorchContext};
 use crate::backbone::preprocess::{self, Crop};
 use crate::backbone::{Dinov2, Interpolation, Layer, st_io};
+use arrow::array::{Array, AsArray, LargeBinaryArray, RecordBatch};
+use arrow::datatypes::Int64Type;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use spotlight_shards::image as shards_image;
+use spotlight_shards::manifest::MANIFEST_FILE;
+use spotlight_shards::schema::{EPISODE_INDEX, FRAME_INDEX, image_column};
+use spotlight_shards::{Location, Manifest, ShardEntry, ShardReader};
 use std::cell::RefCell;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -135,31 +143,6 @@ pub struct BuildSummary {
     pub frames_total: usize,
 }
 
-/// Minimal view of the shard manifest (docs/shards.md); unknown fields are ignored on purpose.
-mod source {
-    use serde::Deserialize;
-    use std::collections::BTreeMap;
-
-    #[derive(Debug, Deserialize)]
-    pub struct Manifest {
-        pub datasets: BTreeMap<String, Dataset>,
-    }
-    #[derive(Debug, Deserialize)]
-    pub struct Dataset {
-        pub cameras: Vec<String>,
-        pub shards: Vec<Shard>,
-    }
-    #[derive(Debug, Deserialize)]
-    pub struct Shard {
-        pub path: String,
-        pub split: String,
-        #[serde(default)]
-        pub sha256: String,
-        pub first_episode_index: u64,
-        pub episode_frames: Vec<usize>,
-    }
-}
-
 /// One planned chunk: episodes `[first, first+count)` of a shard, rows `rows`.
 struct Plan {
     entry: ChunkEntry,
@@ -167,28 +150,32 @@ struct Plan {
     done: bool,
 }
 
-/// Computes the cache for every frame under `shards` into `out` (resumable).
-pub fn build(cfg: &FeatureConfig, model: &Dinov2, shards: &Path, out: &Path) -> Result<BuildSummary> {
+/// Computes the cache for every frame of the shard root `shards` (local or object store) into `out`
+/// (resumable).
+pub fn build(cfg: &FeatureConfig, model: &Dinov2, shards: &Location, out: &Path) -> Result<BuildSummary> {
     if cfg.batch == 0 || cfg.chunk_frames == 0 || cfg.resolution < model.patch_size() {
         return Err(BackboneError::Config(format!("batch, chunk_frames must be ≥ 1 and resolution ≥ patch size: {cfg:?}")));
     }
-    let mpath = shards.join("manifest.json");
-    let text = std::fs::read(&mpath).map_err(|e| BackboneError::io(&mpath, e))?;
-    let manifest: source::Manifest = serde_json::from_slice(&text).map_err(|e| BackboneError::format(&mpath, format!("manifest: {e}")))?;
+    let manifest = Manifest::read(shards, MANIFEST_FILE)?;
     let (gh, gw) = model.config().grid(cfg.resolution, cfg.resolution);
+    let weights = weights_sha256(model)?;
     let mut summary = BuildSummary::default();
     let mut chunks = Vec::new();
     for (dataset, ds) in &manifest.datasets {
         let cameras: Vec<&String> = ds.cameras.iter().filter(|c| cfg.cameras.is_empty() || cfg.cameras.contains(c)).collect();
         for shard in &ds.shards {
             for camera in &cameras {
-                let fingerprint = fingerprint(cfg, model, &shard.sha256);
-                let mut plans = plan(cfg, out, dataset, camera, shard, &fingerprint);
+                let fingerprint = fingerprint(cfg, model, &weights, &shard.sha256);
+                let mut plans = plan(cfg, out, dataset, camera, shard, &fingerprint)?;
                 summary.frames_total += plans.iter().map(|p| p.entry.frames).sum::<usize>();
                 summary.chunks_skipped += plans.iter().filter(|p| p.done).count();
                 if plans.iter().any(|p| !p.done) {
-                    let path = shard_path(shards, &shard.path)?;
-                    compute_shard(cfg, model, &path, shard, camera, &mut plans, out, &fingerprint, &mut summary)?;
+                    let reader = ShardReader::open(shards, &shard.path)?;
+                    if reader.num_rows() as u64 != shard.frames {
+                        let reason = format!("{} rows, but the manifest lists {} frames", reader.num_rows(), shard.frames);
+                        return Err(BackboneError::Cache { path: reader.url().into(), reason });
+                    }
+                    compute_shard(cfg, model, &reader, shard, camera, &mut plans, out, &fingerprint, &mut summary)?;
                 }
                 chunks.extend(plans.into_iter().map(|p| p.entry));
             }
@@ -201,7 +188,7 @@ pub fn build(cfg: &FeatureConfig, model: &Dinov2, shards: &Path, out: &Path) -> 
         interpolation: model.config().interpolation,
         embed_dim: model.embed_dim(),
         grid: [gh, gw],
-        source: shards.display().to_string(),
+        source: shards.url().to_string(),
         frames: summary.frames_total,
         chunks,
     };
@@ -210,35 +197,47 @@ pub fn build(cfg: &FeatureConfig, model: &Dinov2, shards: &Path, out: &Path) -> 
     Ok(summary)
 }
 
-/// Everything that changes the stored numbers.
-fn fingerprint(cfg: &FeatureConfig, model: &Dinov2, source_sha256: &str) -> String {
-    let c = model.config();
+/// Everything that changes the stored numbers. The weights enter by content (not by path), so weights
+/// overwritten at the same path invalidate old chunks, and the same weights found elsewhere (another
+/// path, a hub id, `.pth` vs safetensors) keep them.
+fn fingerprint(cfg: &FeatureConfig, model: &Dinov2, weights_sha256: &str, source_sha256: &str) -> String {
     serde_json::json!({
-        "backbone": cfg.backbone, "resolution": cfg.resolution, "layer": cfg.layer, "dtype": cfg.dtype,
-        "crop": cfg.crop, "chunk_frames": cfg.chunk_frames, "interpolation": c.interpolation,
-        "embed_dim": c.embed_dim, "depth": c.depth, "source_sha256": source_sha256,
+        "weights_sha256": weights_sha256, "model": format!("{:?}", model.config()), "precision": format!("{:?}", model.kind()),
+        "resolution": cfg.resolution, "layer": cfg.layer, "dtype": cfg.dtype, "crop": cfg.crop,
+        "chunk_frames": cfg.chunk_frames, "source_sha256": source_sha256,
     })
     .to_string()
 }
 
-fn shard_path(root: &Path, rel: &str) -> Result<PathBuf> {
-    let local = rel.strip_prefix("file://").unwrap_or(rel);
-    if local.contains("://") {
-        return Err(BackboneError::Cache { path: rel.into(), reason: "remote shard URLs are not supported by the feature cache yet; copy the root locally".into() });
+/// SHA-256 over the model's parameters as loaded (name, dtype, shape, bytes; sorted by name): hashes what
+/// runs, so bf16 and f32 loads of one file differ, and no weight file has to be re-read.
+pub fn weights_sha256(model: &Dinov2) -> Result<String> {
+    let mut vars: Vec<(String, Tensor)> = model.var_store().variables().into_iter().collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    let mut h = Sha256::new();
+    let mut buf = Vec::new();
+    for (name, t) in vars {
+        let t = t.to_device(tch::Device::Cpu).contiguous();
+        let n = t.numel();
+        buf.resize(n * t.kind().elt_size_in_bytes(), 0);
+        t.f_copy_data_u8(&mut buf, n).ctx(|| format!("hashing parameter `{name}`"))?;
+        h.update(format!("{name}\0{:?}\0{:?}\0", t.kind(), t.size()).as_bytes());
+        h.update(&buf);
     }
-    Ok(root.join(local))
+    Ok(hex::encode(h.finalize()))
 }
 
-fn plan(cfg: &FeatureConfig, out: &Path, dataset: &str, camera: &str, shard: &source::Shard, fingerprint: &str) -> Vec<Plan> {
-    let stem = Path::new(&shard.path).file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+fn plan(cfg: &FeatureConfig, out: &Path, dataset: &str, camera: &str, shard: &ShardEntry, fingerprint: &str) -> Result<Vec<Plan>> {
+    let stem = shard.path.rsplit('/').next().and_then(|n| Path::new(n).file_stem()).map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
     let mut plans: Vec<Plan> = Vec::new();
     let mut row = 0;
     let mut episodes = Vec::new();
     let mut frames = 0;
     let n = shard.episode_frames.len();
     for (k, &len) in shard.episode_frames.iter().enumerate() {
-        episodes.push([shard.first_episode_index + k as u64, len as u64]);
-        frames += len;
+        let index = shard.episode_index(k).ok_or_else(|| BackboneError::Cache { path: shard.path.clone(), reason: format!("no episode_index for episode {k}") })?;
+        episodes.push([index, len]);
+        frames += len as usize;
         if frames >= cfg.chunk_frames || k + 1 == n {
             let path = format!("{dataset}/{}/{stem}/{camera}-{:05}.safetensors", shard.split, plans.len());
             let done = st_io::read_metadata(&out.join(&path)).is_ok_and(|m| m.get("fingerprint").map(String::as_str) == Some(fingerprint));
@@ -248,113 +247,116 @@ fn plan(cfg: &FeatureConfig, out: &Path, dataset: &str, camera: &str, shard: &so
             frames = 0;
         }
     }
-    plans
+    Ok(plans)
 }
 
-/// Frames of one chunk in flight: encoded images waiting for a forward, finished feature batches.
+/// Finished feature batches of one chunk.
 #[derive(Default)]
 struct Pending {
-    images: Vec<bytes::Bytes>,
     episode: Vec<i64>,
     frame: Vec<i64>,
     feats: Vec<Tensor>,
     cls: Vec<Tensor>,
 }
 
+/// Computes and writes every chunk of `plans` not yet done. The key and image columns of one chunk are
+/// read with a selective `read_rows` (only those pages), the next chunk's read overlapping this chunk's
+/// forward passes (object stores: latency hidden behind compute).
 #[allow(clippy::too_many_arguments)]
 fn compute_shard(
     cfg: &FeatureConfig,
     model: &Dinov2,
-    path: &Path,
-    shard: &source::Shard,
+    reader: &ShardReader,
+    shard: &ShardEntry,
     camera: &str,
     plans: &mut [Plan],
     out: &Path,
     fingerprint: &str,
     summary: &mut BuildSummary,
 ) -> Result<()> {
-    use arrow::array::{Array, Int64Array, LargeBinaryArray};
-    let column = format!("observation.images.{camera}");
-    let file = std::fs::File::open(path).map_err(|e| BackboneError::io(path, e))?;
-    let builder = parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder::try_new(file)
-        .map_err(|e| BackboneError::format(path, format!("parquet: {e}")))?;
-    let schema = builder.schema().clone();
-    // Column names contain dots, so project by root index rather than by dotted path.
-    let wanted = ["episode_index", "frame_index", column.as_str()];
-    let mut roots = Vec::new();
-    for name in wanted {
-        roots.push(schema.index_of(name).map_err(|_| BackboneError::format(path, format!("no column `{name}`")))?);
-    }
-    let mask = parquet::arrow::ProjectionMask::roots(builder.parquet_schema(), roots);
-    let reader = builder.with_projection(mask).with_batch_size(cfg.batch.max(64)).build().map_err(|e| BackboneError::format(path, format!("parquet: {e}")))?;
-
-    let mut row = 0usize;
-    let mut plan_i = 0usize;
-    let mut pending = Pending::default();
-    // Expected (episode_index, frame_index) of each row, from the manifest.
-    let mut expect = shard.episode_frames.iter().enumerate().flat_map(|(k, &n)| (0..n).map(move |f| (shard.first_episode_index + k as u64, f as u64)));
-    for batch in reader {
-        let batch = batch.map_err(|e| BackboneError::format(path, format!("parquet at row {row}: {e}")))?;
-        let col = |name: &str| batch.column_by_name(name).ok_or_else(|| BackboneError::format(path, format!("no column `{name}`")));
-        let ep = col("episode_index")?.as_any().downcast_ref::<Int64Array>().ok_or_else(|| BackboneError::format(path, "`episode_index` is not Int64"))?.clone();
-        let fr = col("frame_index")?.as_any().downcast_ref::<Int64Array>().ok_or_else(|| BackboneError::format(path, "`frame_index` is not Int64"))?.clone();
-        let img = col(&column)?.as_any().downcast_ref::<LargeBinaryArray>().ok_or_else(|| BackboneError::format(path, format!("`{column}` is not LargeBinary")))?.clone();
-        for i in 0..batch.num_rows() {
-            let (e, f) = (ep.value(i), fr.value(i));
-            if expect.next() != Some((e as u64, f as u64)) {
-                return Err(BackboneError::format(path, format!("row {row}: (episode {e}, frame {f}) does not match the manifest's episode_frames")));
-            }
-            let Some(p) = plans.get(plan_i) else { return Err(BackboneError::format(path, format!("row {row}: more rows than the manifest lists"))) };
-            if !p.done {
-                if img.is_null(i) {
-                    return Err(BackboneError::format(path, format!("row {row}: `{column}` is null")));
-                }
-                pending.images.push(bytes::Bytes::copy_from_slice(img.value(i)));
-                pending.episode.push(e);
-                pending.frame.push(f);
-                if pending.images.len() >= cfg.batch {
-                    run_batch(cfg, model, path, &mut pending, summary)?;
-                }
-            }
-            row += 1;
-            if row == p.rows.end {
-                if !p.done {
-                    run_batch(cfg, model, path, &mut pending, summary)?;
-                    write_chunk(&out.join(&p.entry.path), &p.entry, std::mem::take(&mut pending), fingerprint)?;
-                    summary.chunks_written += 1;
-                    plans[plan_i].done = true;
-                }
-                plan_i += 1;
-            }
+    let column = image_column(camera);
+    let todo: Vec<(usize, std::ops::Range<usize>)> = plans.iter().enumerate().filter(|(_, p)| !p.done).map(|(i, p)| (i, p.rows.clone())).collect();
+    let columns = [EPISODE_INDEX, FRAME_INDEX, column.as_str()];
+    std::thread::scope(|s| -> Result<()> {
+        let fetch = |rows: std::ops::Range<usize>| s.spawn(move || reader.read_rows(rows, &columns));
+        let mut next = todo.first().map(|(_, rows)| fetch(rows.clone()));
+        for (k, (i, rows)) in todo.iter().enumerate() {
+            let batch = next.take().ok_or_else(|| BackboneError::Cache { path: reader.url().into(), reason: "read not started".into() })?;
+            let batch = batch.join().map_err(|_| BackboneError::Cache { path: reader.url().into(), reason: "shard read thread panicked".into() })??;
+            next = todo.get(k + 1).map(|(_, r)| fetch(r.clone()));
+            let p = &plans[*i];
+            let pending = compute_chunk(cfg, model, reader.url(), shard, &column, &p.entry, rows.clone(), &batch, summary)?;
+            write_chunk(&out.join(&p.entry.path), &p.entry, pending, fingerprint)?;
+            summary.chunks_written += 1;
+            plans[*i].done = true;
         }
-    }
-    if plan_i != plans.len() {
-        return Err(BackboneError::format(path, format!("{row} rows, fewer than the manifest's {} frames", plans.last().map_or(0, |p| p.rows.end))));
-    }
-    Ok(())
+        Ok(())
+    })
 }
 
-/// Decodes (rayon) and preprocesses the pending images, runs the backbone, keeps the CPU features.
-fn run_batch(cfg: &FeatureConfig, model: &Dinov2, path: &Path, p: &mut Pending, summary: &mut BuildSummary) -> Result<()> {
-    if p.images.is_empty() {
-        return Ok(());
+/// Checks the rows of one chunk against the manifest and runs the backbone over them in `cfg.batch`es.
+#[allow(clippy::too_many_arguments)]
+fn compute_chunk(
+    cfg: &FeatureConfig,
+    model: &Dinov2,
+    url: &str,
+    shard: &ShardEntry,
+    column: &str,
+    entry: &ChunkEntry,
+    rows: std::ops::Range<usize>,
+    batch: &RecordBatch,
+    summary: &mut BuildSummary,
+) -> Result<Pending> {
+    let bad = |reason: String| BackboneError::Cache { path: url.to_string(), reason };
+    if batch.num_rows() != rows.len() {
+        return Err(bad(format!("rows {}..{}: read {} rows, the manifest lists {}", rows.start, rows.end, batch.num_rows(), rows.len())));
     }
-    let decoded: Vec<Result<(Vec<u8>, usize, usize)>> = p.images.par_iter().map(|b| preprocess::decode_rgb8(b)).collect();
+    let col = |name: &str| batch.column_by_name(name).ok_or_else(|| bad(format!("no column `{name}`")));
+    let ints = |name: &str| -> Result<Vec<i64>> {
+        let a = col(name)?;
+        Ok(a.as_primitive_opt::<Int64Type>().ok_or_else(|| bad(format!("`{name}` is {}, expected Int64", a.data_type())))?.values().to_vec())
+    };
+    let (episode, frame) = (ints(EPISODE_INDEX)?, ints(FRAME_INDEX)?);
+    let images = col(column)?;
+    let images = images.as_binary_opt::<i64>().ok_or_else(|| bad(format!("`{column}` is {}, expected LargeBinary", images.data_type())))?;
+    let expect = entry.episodes.iter().flat_map(|&[e, n]| (0..n).map(move |f| (e as i64, f as i64)));
+    for (j, want) in expect.enumerate() {
+        let got = (episode[j], frame[j]);
+        if got != want {
+            return Err(bad(format!("row {}: (episode {}, frame {}) but the manifest's episode_frames put (episode {}, frame {}) there ({})", rows.start + j, got.0, got.1, want.0, want.1, shard.path)));
+        }
+        if images.is_null(j) {
+            return Err(bad(format!("row {}: `{column}` is null", rows.start + j)));
+        }
+    }
+    let mut pending = Pending { episode, frame, ..Default::default() };
+    for start in (0..rows.len()).step_by(cfg.batch) {
+        let end = (start + cfg.batch).min(rows.len());
+        run_batch(cfg, model, url, images, start..end, &mut pending, summary)?;
+    }
+    Ok(pending)
+}
+
+/// Decodes (rayon) and preprocesses rows `range` of the chunk, runs the backbone, keeps the CPU features.
+///
+/// Resize/crop stay on the backbone's own tensor path (`backbone::preprocess::resize_crop`: torch's
+/// antialiased bicubic on [0,1] floats, as DINOv2's / videosaur's reference transforms do) rather than
+/// `shards::loader::preprocess` (Catmull-Rom on u8): the cache must equal what the reference preprocessing
+/// gives, to 1e-4 (tests/backbone_cli.rs), which u8 rounding and a different kernel would not.
+fn run_batch(cfg: &FeatureConfig, model: &Dinov2, url: &str, images: &LargeBinaryArray, range: std::ops::Range<usize>, p: &mut Pending, summary: &mut BuildSummary) -> Result<()> {
+    let decoded: Vec<_> = range.clone().into_par_iter().map(|j| shards_image::decode_rgb(images.value(j))).collect();
     let mut inputs = Vec::with_capacity(decoded.len());
-    for (k, d) in decoded.into_iter().enumerate() {
-        // `episode`/`frame` hold the whole chunk; the images in flight are its last entries.
-        let at = p.episode.len() - p.images.len() + k;
-        let (px, h, w) = d.map_err(|e| BackboneError::format(path, format!("episode {} frame {}: {e}", p.episode[at], p.frame[at])))?;
-        let x = preprocess::rgb8_to_tensor(&px, h, w)?;
+    for (j, d) in range.clone().zip(decoded) {
+        let px = d.map_err(|e| BackboneError::Cache { path: url.to_string(), reason: format!("episode {} frame {}: {e}", p.episode[j], p.frame[j]) })?;
+        let x = preprocess::rgb8_to_tensor(&px.data, px.height as usize, px.width as usize)?;
         inputs.push(preprocess::resize_crop(&x, cfg.resolution, cfg.crop)?);
     }
-    let x = preprocess::normalize_imagenet(&Tensor::f_cat(&inputs, 0).ctx(|| format!("{}: stacking frames", path.display()))?);
+    let x = preprocess::normalize_imagenet(&Tensor::f_cat(&inputs, 0).ctx(|| format!("{url}: stacking frames"))?);
     let out = model.forward(&x)?;
     let kind = cfg.dtype.kind();
     p.feats.push(out.layer(cfg.layer)?.to_device(tch::Device::Cpu).to_kind(kind));
     p.cls.push(out.cls.to_device(tch::Device::Cpu).to_kind(kind));
-    summary.frames_computed += p.images.len();
-    p.images.clear();
+    summary.frames_computed += range.len();
     Ok(())
 }
 
@@ -443,13 +445,14 @@ impl FeatureCache {
     }
 }
 
-/// `spotlight embed`: preprocess image files and run the backbone. Returns (features [N,P,D], cls [N,D]).
+/// `spotlight embed`: preprocess image files (JPEG/PNG) and run the backbone. Returns (features [N,P,D], cls [N,D]).
 pub fn embed_files(model: &Dinov2, files: &[PathBuf], resolution: i64, crop: Crop, layer: Layer) -> Result<(Tensor, Tensor)> {
     let mut inputs = Vec::with_capacity(files.len());
     for f in files {
         let bytes = std::fs::read(f).map_err(|e| BackboneError::io(f, e))?;
-        let (px, h, w) = preprocess::decode_rgb8(&bytes).map_err(|e| BackboneError::format(f, e.to_string()))?;
-        inputs.push(preprocess::resize_crop(&preprocess::rgb8_to_tensor(&px, h, w)?, resolution, crop)?);
+        // The shard frames' decoder, so `embed` and the cache see the same pixels.
+        let px = shards_image::decode_rgb(&bytes).map_err(|e| BackboneError::format(f, e.to_string()))?;
+        inputs.push(preprocess::resize_crop(&preprocess::rgb8_to_tensor(&px.data, px.height as usize, px.width as usize)?, resolution, crop)?);
     }
     if inputs.is_empty() {
         return Err(BackboneError::Input("no images given".into()));

@@ -68,9 +68,9 @@ fn parse_crop(s: &str) -> anyhow::Result<Crop> {
 pub struct Args {
     #[command(flatten)]
     model: BackboneFlags,
-    /// Shard root (directory with manifest.json).
+    /// Shard root holding manifest.json: a path, file://, gs://, s3:// or http(s):// URL.
     #[arg(long)]
-    shards: PathBuf,
+    shards: String,
     /// Output cache root (features.json + safetensors chunks); rerunning resumes.
     #[arg(long)]
     out: PathBuf,
@@ -108,9 +108,10 @@ pub fn run(a: Args) -> super::Exit {
         chunk_frames: a.chunk_frames,
         cameras: a.cameras,
     };
+    let shards = spotlight_shards::Location::parse(&a.shards)?;
     let model = a.model.load()?;
     let t0 = Instant::now();
-    let s = features::build(&cfg, &model, &a.shards, &a.out).with_context(|| format!("feature cache {}", a.out.display()))?;
+    let s = features::build(&cfg, &model, &shards, &a.out).with_context(|| format!("feature cache {}", a.out.display()))?;
     let secs = t0.elapsed().as_secs_f64();
     println!(
         "features: {} frames in {} chunks ({} written, {} already done) → {}; computed {} frames in {secs:.1}s ({:.1} frames/s)",

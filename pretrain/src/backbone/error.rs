@@ -37,6 +37,9 @@ pub enum BackboneError {
     },
     #[error("{path}: {reason}")]
     Cache { path: String, reason: String },
+    /// Reading the source shard root (manifest, storage, Parquet); the message names the URL.
+    #[error(transparent)]
+    Shards(#[from] spotlight_shards::Error),
 }
 
 pub type Result<T, E = BackboneError> = std::result::Result<T, E>;
