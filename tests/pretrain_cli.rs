@@ -1,5 +1,6 @@
-//! End-to-end `spotlight pretrain` / `eval slots` / `viz`: SIGTERM + `--resume` continues bit for bit,
-//! and the eval/viz commands read the run directory.
+//! End-to-end `spotlight pretrain` / `eval slots` / `viz` on the embedded sample (generated into a
+//! per-test `SPOTLIGHT_CACHE`): SIGTERM + `--resume` continues bit for bit through the clip loader, and
+//! the eval/viz commands read the run directory and score its held-out episodes.
 use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -7,10 +8,20 @@ use std::time::{Duration, Instant};
 const BIN: &str = env!("CARGO_BIN_EXE_spotlight");
 
 const CONFIG: &str = r#"
-[data.synthetic]
+[data]
+source = "embedded"
+[data.embedded]
+episodes = 8
+steps_min = 4
+steps_max = 6
+size = 32
+[data.loader]
 resolution = 32
 batch_size = 2
 clip_len = 2
+normalize = false
+shuffle_buffer = 4
+holdout_fraction = 0.25
 [backbone]
 dim = 16
 [model]
@@ -41,8 +52,15 @@ fn losses(run: &Path) -> Vec<(u64, String)> {
         .collect()
 }
 
-fn pretrain(cfg: &Path, out: &Path, extra: &[&str]) -> Command {
+/// The binary with its cache (where the embedded sample is generated) inside the test's temp dir.
+fn spotlight(tmp: &Path) -> Command {
     let mut c = Command::new(BIN);
+    c.env("SPOTLIGHT_CACHE", tmp.join("cache"));
+    c
+}
+
+fn pretrain(cfg: &Path, out: &Path, extra: &[&str]) -> Command {
+    let mut c = spotlight(cfg.parent().unwrap());
     c.args(["pretrain", "--config"]).arg(cfg).arg("--out").arg(out).args(extra);
     c
 }
@@ -53,7 +71,10 @@ fn sigterm_then_resume_equals_uninterrupted_run() {
     let cfg = tmp.path().join("c.toml");
     std::fs::write(&cfg, CONFIG).unwrap();
     let (full, split) = (tmp.path().join("full"), tmp.path().join("split"));
-    assert!(pretrain(&cfg, &full, &[]).output().unwrap().status.success());
+    let out = pretrain(&cfg, &full, &[]).output().unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(stdout.contains("embedded sample generated"), "{stdout}");
 
     let child = pretrain(&cfg, &split, &[]).stdout(Stdio::piped()).stderr(Stdio::null()).spawn().unwrap();
     let t0 = Instant::now();
@@ -70,11 +91,12 @@ fn sigterm_then_resume_equals_uninterrupted_run() {
 
     let out = pretrain(&cfg, &split, &["--resume"]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(String::from_utf8_lossy(&out.stdout).contains("embedded sample cached"));
     assert_eq!(losses(&full).len(), 300);
     assert_eq!(losses(&full), losses(&split), "killed at step {k}: the resumed loss sequence differs");
 
     // eval slots --json and viz on the finished run.
-    let out = Command::new(BIN).args(["eval", "slots", "--checkpoint"]).arg(&split).args(["--json", "--batches", "2", "--num-slots", "3"]).output().unwrap();
+    let out = spotlight(tmp.path()).args(["eval", "slots", "--checkpoint"]).arg(&split).args(["--json", "--batches", "2", "--num-slots", "3"]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(r["step"], 300);
@@ -87,7 +109,7 @@ fn sigterm_then_resume_equals_uninterrupted_run() {
         }
     }
     let viz = tmp.path().join("viz");
-    let out = Command::new(BIN).args(["viz", "--checkpoint"]).arg(&split).arg("--out").arg(&viz).args(["--clips", "3"]).output().unwrap();
+    let out = spotlight(tmp.path()).args(["viz", "--checkpoint"]).arg(&split).arg("--out").arg(&viz).args(["--clips", "3"]).output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let png = std::fs::read(viz.join("step-00000300.png")).unwrap();
     assert_eq!(&png[1..4], b"PNG");

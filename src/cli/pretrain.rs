@@ -26,7 +26,9 @@ pub struct Args {
     /// Run directory: checkpoints/, metrics.jsonl, TensorBoard events, viz/.
     #[arg(long)]
     pub out: PathBuf,
-    /// Shard roots to train on (overrides `data.shards`; implies `data.source = "shards"`).
+    /// Shard roots to train on (overrides `data.shards`; implies `data.source = "shards"`). Without it,
+    /// `data.source = "embedded"` trains on the embedded sample, generated on first use into
+    /// `$SPOTLIGHT_CACHE` (or `$XDG_CACHE_HOME/spotlight`, `~/.cache/spotlight`).
     #[arg(long, num_args = 1..)]
     pub shards: Vec<String>,
     /// Optimizer steps (overrides `train.steps`).
@@ -51,6 +53,12 @@ fn load_config(path: &std::path::Path, shards: &[String]) -> anyhow::Result<Pret
 
 pub fn run(a: Args) -> super::Exit {
     let cfg = load_config(&a.config, &a.shards)?;
+    if cfg.data.source == DataSource::Embedded {
+        // Generate (first use) or find the cached sample now, so the user sees where it lives.
+        let root = train::embedded::default_cache_root()?;
+        let (roots, generated) = train::embedded::ensure(&cfg.data.embedded, &root)?;
+        println!("embedded sample {}: {}", if generated { "generated" } else { "cached" }, roots.join(", "));
+    }
     let steps = a.steps.unwrap_or(cfg.train.steps);
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {

@@ -106,7 +106,7 @@ fn changing_k_at_inference_and_eval_runs() {
     assert!((0.0..=1.0).contains(&r.model.mbo));
 }
 
-/// Learning test on configs/pretrain/tiny.toml (procedural clips, colour-patch backbone; ~2.5 CPU-minutes):
+/// Learning test on configs/pretrain/tiny.toml (the embedded sample's held-out episodes, colour-patch backbone):
 /// the feature-reconstruction loss must fall to under half its initial value (measured: 0.0193 → 0.0064).
 /// Held-out FG-ARI / mBO are computed and printed next to the untrained model and a K-stripe partition, but
 /// NOT asserted: in this budget the decoder collapses to one slot explaining the frame (measured FG-ARI 0.015
@@ -130,7 +130,7 @@ fn tiny_config_loss_falls() {
     .unwrap();
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let r = evaluate(&EvalOptions { checkpoint: tmp.path().into(), shards: Vec::new(), num_slots: None, batches: 4, device: Device::Cpu }).unwrap();
-    eprintln!("loss {:.5} -> {:.5}; eval {}", mean(&first), mean(&last), serde_json::to_string(&r).unwrap_or_default());
+    eprintln!("loss {:.5} -> {:.5}; eval {}", mean(&first), mean(&last), serde_json::to_string_pretty(&r).unwrap_or_default());
     assert!(mean(&last) < 0.5 * mean(&first), "loss did not halve: {} -> {}", mean(&first), mean(&last));
     assert_eq!(r.model.clips, 64);
     assert!(tmp.path().join("viz").join(format!("step-{steps:08}.png")).is_file());
