@@ -237,6 +237,11 @@ fn describe_data(cfg: &PretrainConfig) -> String {
             format!("synthetic moving shapes ({}×{} px, {} frames per clip, seed {})", s.resolution, s.resolution, s.clip_len, s.seed)
         }
         crate::train::config::DataSource::Shards => format!("shards: {}", cfg.data.shards.join(", ")),
+        crate::train::config::DataSource::Embedded => {
+            let e = &cfg.data.embedded;
+            let names: Vec<&str> = e.schemas.iter().map(|s| s.name()).collect();
+            format!("embedded sample ({} × {} episodes, {}×{} px, seed {})", names.join(", "), e.episodes, e.size, e.size, e.seed)
+        }
     }
 }
 

@@ -1,5 +1,6 @@
 //! The pretrain config file (`configs/pretrain/*.toml`; every key documented in docs/configs.md).
 use super::backbone::BackboneConfig;
+use super::embedded::EmbeddedConfig;
 use super::error::{Result, TrainError};
 use super::synthetic::SyntheticConfig;
 use crate::losses::LossConfig;
@@ -49,18 +50,22 @@ pub enum DataSource {
     Synthetic,
     /// Spotlight shard roots through the clip loader.
     Shards,
+    /// The embedded sample (`[data.embedded]`), generated on first use into a cache dir, read as `shards`.
+    Embedded,
 }
 
 /// `[data]` table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DataConfig {
-    /// `synthetic` or `shards`.
+    /// `synthetic`, `shards` or `embedded`.
     pub source: DataSource,
     /// Shard roots (local paths or URLs) for `source = "shards"`; `--shards` overrides.
     pub shards: Vec<String>,
     /// Procedural source settings.
     pub synthetic: SyntheticConfig,
+    /// Embedded-sample settings for `source = "embedded"` (read through `[data.loader]`).
+    pub embedded: EmbeddedConfig,
     /// Clip-loader settings for `source = "shards"` (clip length, resolution, batch size, holdout, …;
     /// see shards/src/loader/config.rs). `normalize = false` gives [0, 1] frames for `color_patches`.
     pub loader: spotlight_shards::loader::LoaderConfig,
@@ -68,7 +73,7 @@ pub struct DataConfig {
 
 impl Default for DataConfig {
     fn default() -> Self {
-        Self { source: DataSource::Synthetic, shards: Vec::new(), synthetic: SyntheticConfig::default(), loader: Default::default() }
+        Self { source: DataSource::Synthetic, shards: Vec::new(), synthetic: SyntheticConfig::default(), embedded: EmbeddedConfig::default(), loader: Default::default() }
     }
 }
 

@@ -6,6 +6,7 @@ pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod data;
+pub mod embedded;
 pub mod error;
 pub mod eval;
 pub mod events;
@@ -73,6 +74,10 @@ pub fn make_source(cfg: &PretrainConfig, holdout: bool) -> Result<Box<dyn ClipSo
             Ok(Box::new(synthetic::SyntheticSource::new(&cfg.data.synthetic, split)?))
         }
         DataSource::Shards => Ok(Box::new(shards::ShardSource::new(&cfg.data.loader, &cfg.data.shards, holdout)?)),
+        DataSource::Embedded => {
+            let (roots, _) = embedded::ensure(&cfg.data.embedded, &embedded::default_cache_root()?)?;
+            Ok(Box::new(shards::ShardSource::new(&cfg.data.loader, &roots, holdout)?))
+        }
     }
 }
 
@@ -80,7 +85,7 @@ pub fn make_source(cfg: &PretrainConfig, holdout: bool) -> Result<Box<dyn ClipSo
 pub fn frame_size(cfg: &PretrainConfig) -> (i64, i64) {
     let r = match cfg.data.source {
         DataSource::Synthetic => cfg.data.synthetic.resolution as i64,
-        DataSource::Shards => cfg.data.loader.resolution as i64,
+        DataSource::Shards | DataSource::Embedded => cfg.data.loader.resolution as i64,
     };
     (r, r)
 }
