@@ -180,6 +180,17 @@ fn feature_cache_reads_file_urls_and_object_stores_like_local_paths() {
     assert!(store.io_stats().requests > 0);
     assert_same_chunks("object-store root", &local, &via_store);
     assert_eq!(FeatureCache::open(&via_store).unwrap().manifest().source, "memory://");
+
+    // A manifest whose episode_frames disagree with the rows (totals still valid): a clear error naming
+    // the shard, the row and both keys, and no cache manifest.
+    let text = std::fs::read_to_string(shards.path().join("manifest.json")).unwrap();
+    let mut m: serde_json::Value = serde_json::from_str(&text).unwrap();
+    m["datasets"]["toy"]["shards"][0]["episode_frames"] = serde_json::json!([3, 5, 4]);
+    store.put_atomic("manifest.json", bytes::Bytes::from(m.to_string())).unwrap();
+    let bad_out = out.path().join("bad");
+    let err = features::build(&cfg, &model, &store, &bad_out).unwrap_err().to_string();
+    assert!(err.contains("toy/train/toy-train-00000-of-00002.parquet: row 3") && err.contains("row 3: (episode 0, frame 3)") && err.contains("(episode 1, frame 0)"), "{err}");
+    assert!(!bad_out.join(features::MANIFEST).exists());
 }
 
 #[test]

@@ -175,7 +175,7 @@ pub fn build(cfg: &FeatureConfig, model: &Dinov2, shards: &Location, out: &Path)
                         let reason = format!("{} rows, but the manifest lists {} frames", reader.num_rows(), shard.frames);
                         return Err(BackboneError::Cache { path: reader.url().into(), reason });
                     }
-                    compute_shard(cfg, model, &reader, shard, camera, &mut plans, out, &fingerprint, &mut summary)?;
+                    compute_shard(cfg, model, &reader, camera, &mut plans, out, &fingerprint, &mut summary)?;
                 }
                 chunks.extend(plans.into_iter().map(|p| p.entry));
             }
@@ -267,7 +267,6 @@ fn compute_shard(
     cfg: &FeatureConfig,
     model: &Dinov2,
     reader: &ShardReader,
-    shard: &ShardEntry,
     camera: &str,
     plans: &mut [Plan],
     out: &Path,
@@ -285,7 +284,7 @@ fn compute_shard(
             let batch = batch.join().map_err(|_| BackboneError::Cache { path: reader.url().into(), reason: "shard read thread panicked".into() })??;
             next = todo.get(k + 1).map(|(_, r)| fetch(r.clone()));
             let p = &plans[*i];
-            let pending = compute_chunk(cfg, model, reader.url(), shard, &column, &p.entry, rows.clone(), &batch, summary)?;
+            let pending = compute_chunk(cfg, model, reader.url(), &column, &p.entry, rows.clone(), &batch, summary)?;
             write_chunk(&out.join(&p.entry.path), &p.entry, pending, fingerprint)?;
             summary.chunks_written += 1;
             plans[*i].done = true;
@@ -300,7 +299,6 @@ fn compute_chunk(
     cfg: &FeatureConfig,
     model: &Dinov2,
     url: &str,
-    shard: &ShardEntry,
     column: &str,
     entry: &ChunkEntry,
     rows: std::ops::Range<usize>,
@@ -323,7 +321,7 @@ fn compute_chunk(
     for (j, want) in expect.enumerate() {
         let got = (episode[j], frame[j]);
         if got != want {
-            return Err(bad(format!("row {}: (episode {}, frame {}) but the manifest's episode_frames put (episode {}, frame {}) there ({})", rows.start + j, got.0, got.1, want.0, want.1, shard.path)));
+            return Err(bad(format!("row {}: (episode {}, frame {}) but the manifest's episode_frames put (episode {}, frame {}) there", rows.start + j, got.0, got.1, want.0, want.1)));
         }
         if images.is_null(j) {
             return Err(bad(format!("row {}: `{column}` is null", rows.start + j)));
