@@ -216,6 +216,67 @@ def test_rust_run_export_matches_python(tmp_path):
     assert done.returncode != 0 and "already exists" in done.stderr
 
 
+DINOV2_RUN = """
+seed = 4
+[data.synthetic]
+resolution = 70
+clip_len = 2
+batch_size = 2
+[backbone]
+kind = "dinov2"
+weights = "{weights}"
+[model]
+num_slots = 3
+slot_dim = 16
+feature_mlp_hidden = 32
+slot_mlp_hidden = 0
+predictor_blocks = 1
+heads = 2
+decoder = "mlp"
+decoder_hidden = [32]
+[loss]
+similarity_weight = 0.1
+[train]
+steps = 2
+log_every = 1
+checkpoint_every = 2
+"""
+
+
+def test_rust_dinov2_run_export_matches_python(tmp_path):
+    """A tiny random DINOv2 (official keys, 2 blocks, D 64, stored 4x4 grid) as the live backbone of a Rust run at
+    70 px (5x5 patches: the official +0.1 resampling rule), exported and reproduced by spotlight_encoder."""
+    from safetensors.torch import save_file
+    from spotlight_encoder.model import Dinov2
+
+    dino = randomize(Dinov2(embed_dim=64, depth=2, num_heads=1, pos_grid=4, final_norm=True), 31)
+    weights = tmp_path / "dinov2_tiny.safetensors"
+    save_file({k: v.contiguous() for k, v in dino.state_dict().items()}, str(weights))
+    (tmp_path / "dino.toml").write_text(DINOV2_RUN.format(weights=weights))
+    run_cli("pretrain", "--config", tmp_path / "dino.toml", "--out", tmp_path / "run", "--device", "cpu")
+    losses = [json.loads(l)["loss"] for l in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert len(losses) == 2 and all(np.isfinite(losses)), losses
+    run_cli("export", "--checkpoint", tmp_path / "run", "--out", tmp_path / "export")
+    export = tmp_path / "export"
+    cfg, doc = spotlight_encoder.read_config(export)
+    assert cfg.backbone.kind == "dinov2" and cfg.backbone.interpolation == "official" and cfg.backbone.pos_grid == 4
+    assert doc["training"]["steps"] == 2
+    frames = write_pngs(tmp_path, 2, 70, 70, seed=10)
+    rust = rust_encode(export, tmp_path / "out.safetensors", "--video", *frames, "--seed", 4)
+    assert rust["slots"].shape == (1, 2, 3, 16) and rust["masks"].shape == (1, 2, 3, 5, 5)
+    loaded = spotlight_encoder.load(export)
+    clip = read_pngs(frames).unsqueeze(0)
+    ours = loaded.encode(clip, noise=rust["init_noise"])
+    assert_close("slots", ours.slots, rust["slots"])
+    assert_close("masks", ours.masks, rust["masks"])
+    # The exported backbone is the file the run trained against (final norm dropped: features are pre-norm).
+    tensors = load_file(str(export / "encoder.safetensors"))
+    prefix = "encoder.backbone.model."
+    for k, v in dino.state_dict().items():
+        if not k.startswith("norm."):
+            assert torch.equal(tensors[prefix + k], v), k
+
+
 def test_converted_videosaur_checkpoint_runs_in_rust_with_videosaur_numerics(tmp_path):
     """A small model in videosaur's checkpoint layout (`.module.` wrappers, Lightning .ckpt) → convert_videosaur.py
     → `spotlight encode` agrees with the original PyTorch model it was built from."""

@@ -73,7 +73,10 @@ pub fn read_tensors(path: &Path) -> Result<Vec<(String, Tensor)>> {
             return Err(BackboneError::format(path, format!("only {n} bytes: not a weight file")));
         }
     }
-    if head.starts_with(b"PK\x03\x04") {
+    // safetensors first: its 8-byte little-endian header length may well start with 0x80 (any length ≡ 128 mod 256).
+    if head[8] == b'{' {
+        read_safetensors(path)
+    } else if head.starts_with(b"PK\x03\x04") {
         read_torch_zip(path)
     } else if head[0] == 0x80 {
         Err(BackboneError::format(
@@ -82,8 +85,6 @@ pub fn read_tensors(path: &Path) -> Result<Vec<(String, Tensor)>> {
              `python -c \"import torch,sys; torch.save(torch.load(sys.argv[1], map_location='cpu'), sys.argv[2])\" IN OUT.pth` \
              (recent torch writes the zip format) or save it as safetensors",
         ))
-    } else if head[8] == b'{' {
-        read_safetensors(path)
     } else {
         Err(BackboneError::format(path, format!("neither safetensors nor a torch zip archive (first bytes {head:02x?})")))
     }

@@ -1,7 +1,7 @@
 //! [`Parts`]: the architecture spec and every tensor of an encoder, read from a training run or an export.
 use super::format::*;
 use super::{ExportError, Result};
-use crate::backbone::{Dinov2, st_io};
+use crate::backbone::{Dinov2, Layer, st_io};
 use crate::train::backbone::{Backbone, BackboneKind as TrainBackbone};
 use crate::train::{PretrainConfig, checkpoint};
 use sha2::{Digest, Sha256};
@@ -82,10 +82,8 @@ impl Parts {
             TrainBackbone::ColorPatches => {
                 let bb = Backbone::new(&cfg.backbone, Device::Cpu)?;
                 let (io, _) = crate::train::io_dims(&cfg, &bb)?;
-                #[allow(unreachable_patterns)] // the trainer's Backbone enum will grow a DINOv2 variant
-                let c = match &bb {
-                    Backbone::ColorPatches(c) => c,
-                    _ => return Err(ExportError::format(&dir, "backbone.kind = color_patches built another backbone")),
+                let Backbone::ColorPatches(c) = &bb else {
+                    return Err(ExportError::format(&dir, "backbone.kind = color_patches built another backbone"));
                 };
                 let (proj, phase) = c.tensors();
                 tensors.insert(format!("{BACKBONE_PREFIX}proj"), proj.shallow_clone());
@@ -109,18 +107,21 @@ impl Parts {
                 (spec, InputSpec { resolution: [res_h, res_w], mean: [0.0; 3], std: [1.0; 3] }, io)
             }
             TrainBackbone::Dinov2 => {
-                let weights = cfg.backbone.weights.clone().ok_or_else(|| ExportError::format(&dir, "backbone.kind = \"dinov2\" without backbone.weights"))?;
-                let model = Dinov2::load(&weights, Device::Cpu, Kind::Float)?;
-                let spec = dinov2_spec(&model);
-                for (name, t) in dinov2_tensors(&model) {
-                    tensors.insert(name, t);
+                // The exported encoder reconstructs pre-norm tokens (it drops the final norm).
+                if cfg.backbone.layer != Layer::Prenorm {
+                    return Err(ExportError::format(&dir, "backbone.layer = \"normed\": export supports prenorm-trained runs only"));
                 }
-                let (gh, gw) = model.config().grid(res_h, res_w);
-                let p = gh * gw;
-                let sim = if cfg.loss.similarity_weight > 0.0 { p } else { 0 };
-                let io = crate::model::IoDims { feature_dim: model.embed_dim(), num_patches: p, sim_outputs: sim };
+                // Same weights and interpolation rule as in training (backbone.weights / backbone.interpolation).
+                let bb = Backbone::new(&cfg.backbone, Device::Cpu)?;
+                let (io, _) = crate::train::io_dims(&cfg, &bb)?;
+                let Backbone::Dinov2 { model, .. } = &bb else {
+                    return Err(ExportError::format(&dir, "backbone.kind = dinov2 built another backbone"));
+                };
+                let spec = dinov2_spec(model);
+                tensors.extend(dinov2_tensors(model));
                 let mean = crate::backbone::preprocess::IMAGENET_MEAN;
                 let std = crate::backbone::preprocess::IMAGENET_STD;
+                // Encode inputs are [0, 1] RGB; the encoder applies the ImageNet normalisation the trainer saw.
                 (spec, InputSpec { resolution: [res_h, res_w], mean, std }, io)
             }
         };

@@ -74,7 +74,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         cfg.data.loader.holdout_fraction = 0.0;
     }
     let step = ck.state["step"].as_u64().unwrap_or(0);
-    let backbone = Backbone::new(&cfg.backbone, opts.device)?;
+    let backbone = Backbone::for_run(&cfg, opts.device, Kind::Float)?;
     let (io, grid) = io_dims(&cfg, &backbone)?;
     let build = |weights: Option<&Path>| -> Result<(nn::VarStore, SlotModel)> {
         tch::manual_seed(cfg.seed as i64);
@@ -101,8 +101,8 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
         let plane = clips.t * clips.h * clips.w;
         let base = stripes(k, clips.t, clips.h, clips.w);
         let size = (clips.h as i64, clips.w as i64);
-        let (out, _) = tch::no_grad(|| forward(&trained, &backbone, &clips, &noise, opts.device, Kind::Float));
-        let (out0, _) = tch::no_grad(|| forward(&untrained, &backbone, &clips, &noise, opts.device, Kind::Float));
+        let (out, _) = tch::no_grad(|| forward(&trained, &backbone, &clips, &noise, opts.device, Kind::Float))?;
+        let (out0, _) = tch::no_grad(|| forward(&untrained, &backbone, &clips, &noise, opts.device, Kind::Float))?;
         for (masks, acc) in [(&out.masks, &mut m), (&out.sa_masks, &mut sa), (&out0.masks, &mut u)] {
             let labels = masks_to_labels(masks, grid, size);
             for i in 0..clips.b {
@@ -123,7 +123,7 @@ pub fn write_viz(checkpoint_path: &Path, out: &Path, num_slots: Option<i64>, cli
     let mut cfg: PretrainConfig = serde_json::from_value(ck.state["config"].clone()).map_err(|e| TrainError::ckpt(&dir, format!("config: {e}")))?;
     cfg.data.synthetic.batch_size = clips.max(1);
     cfg.data.loader.batch_size = clips.max(1);
-    let backbone = Backbone::new(&cfg.backbone, device)?;
+    let backbone = Backbone::for_run(&cfg, device, Kind::Float)?;
     let (io, grid) = io_dims(&cfg, &backbone)?;
     let mut vs = nn::VarStore::new(device);
     let model = SlotModel::new(&vs.root(), &cfg.model, io);
@@ -132,7 +132,7 @@ pub fn write_viz(checkpoint_path: &Path, out: &Path, num_slots: Option<i64>, cli
     let batch = make_source(&cfg, true)?.next_clips()?;
     let mut r = rng::Pcg::seed_from_u64(EVAL_NOISE_SEED);
     let noise = rng::normal_tensor(&mut r, &[batch.b as i64, k, cfg.model.slot_dim]);
-    let (o, _) = tch::no_grad(|| forward(&model, &backbone, &batch, &noise, device, Kind::Float));
+    let (o, _) = tch::no_grad(|| forward(&model, &backbone, &batch, &noise, device, Kind::Float))?;
     let labels = masks_to_labels(&o.masks, grid, (batch.h as i64, batch.w as i64));
     let name = format!("step-{:08}", ck.state["step"].as_u64().unwrap_or(0));
     crate::viz::write_pictures(out, &name, &batch, &labels, clips)?;

@@ -104,16 +104,16 @@ pub fn io_dims(cfg: &PretrainConfig, bb: &Backbone) -> Result<(IoDims, (i64, i64
 }
 
 /// Backbone + slot model on one batch. `noise` (B, K, Ds) on the CPU.
-pub fn forward(model: &SlotModel, bb: &Backbone, clips: &Clips, noise: &Tensor, device: Device, kind: Kind) -> (ModelOutput, Features) {
+pub fn forward(model: &SlotModel, bb: &Backbone, clips: &Clips, noise: &Tensor, device: Device, kind: Kind) -> Result<(ModelOutput, Features)> {
     let (b, t) = (clips.b as i64, clips.t as i64);
     let frames = clips.frames_tensor().to_device(device);
     let s = frames.size();
-    let feats = bb.forward(&frames.view([b * t, 3, s[3], s[4]]));
+    let feats = bb.forward(&frames.view([b * t, 3, s[3], s[4]]))?;
     let p = feats.tokens.size()[1];
     let tokens = feats.tokens.view([b, t, p, -1]);
     let keys = feats.keys.view([b, t, p, -1]);
     let out = model.forward(&tokens.to_kind(kind), &noise.to_device(device).to_kind(kind));
-    (out, Features { tokens, keys })
+    Ok((out, Features { tokens, keys }))
 }
 
 pub struct Trainer {
@@ -150,7 +150,7 @@ impl Trainer {
             )));
         }
         tch::manual_seed(cfg.seed as i64);
-        let backbone = Backbone::new(&cfg.backbone, opts.device)?;
+        let backbone = Backbone::for_run(&cfg, opts.device, kind)?;
         let (io, _) = io_dims(&cfg, &backbone)?;
         let vs = nn::VarStore::new(opts.device);
         let model = SlotModel::new(&vs.root(), &cfg.model, io);
@@ -216,7 +216,7 @@ impl Trainer {
         for _ in 0..accum {
             let batch = self.source.next_clips()?;
             let noise = rng::normal_tensor(&mut self.rng, &[batch.b as i64, self.cfg.model.num_slots, self.cfg.model.slot_dim]);
-            let (out, feats) = forward(&self.model, &self.backbone, &batch, &noise, self.opts.device, self.kind);
+            let (out, feats) = forward(&self.model, &self.backbone, &batch, &noise, self.opts.device, self.kind)?;
             let lf = losses::feature_mse(&out.recon, &feats.tokens);
             let mut loss = &lf * self.cfg.loss.feature_weight;
             let mut ls_v = 0.0;
@@ -295,7 +295,7 @@ impl Trainer {
         let clips = src.next_clips()?;
         let mut r = rng::Pcg::seed_from_u64(eval::EVAL_NOISE_SEED);
         let noise = rng::normal_tensor(&mut r, &[clips.b as i64, self.cfg.model.num_slots, self.cfg.model.slot_dim]);
-        let (out, _) = tch::no_grad(|| forward(&self.model, &self.backbone, &clips, &noise, self.opts.device, self.kind));
+        let (out, _) = tch::no_grad(|| forward(&self.model, &self.backbone, &clips, &noise, self.opts.device, self.kind))?;
         let (_, grid) = io_dims(&self.cfg, &self.backbone)?;
         let labels = eval::masks_to_labels(&out.masks, grid, (clips.h as i64, clips.w as i64));
         let dir = self.opts.run_dir.join("viz");
