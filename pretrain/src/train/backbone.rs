@@ -159,8 +159,8 @@ mod tests {
         let vars = m.var_store().variables();
         let named: Vec<(&str, &Tensor)> = vars.iter().map(|(k, v)| (k.as_str(), v)).collect();
         crate::backbone::st_io::write(&path, &named, Default::default()).unwrap();
-        let mut run = PretrainConfig::default();
-        run.backbone = BackboneConfig { kind: BackboneKind::Dinov2, weights: Some(path.display().to_string()), ..Default::default() };
+        let backbone = BackboneConfig { kind: BackboneKind::Dinov2, weights: Some(path.display().to_string()), ..Default::default() };
+        let mut run = PretrainConfig { backbone, ..Default::default() };
         let x = Tensor::rand([2, 3, 28, 28], tch::kind::FLOAT_CPU);
         let synthetic = Backbone::for_run(&run, Device::Cpu, Kind::Float).unwrap().forward(&x).unwrap();
         let direct = m.forward(&preprocess::normalize_imagenet(&x)).unwrap();
