@@ -59,12 +59,4 @@ impl ExportError {
     }
 }
 
-pub(crate) trait TorchContext<T> {
-    fn ctx(self, context: impl FnOnce() -> String) -> Result<T>;
-}
-
-impl<T> TorchContext<T> for std::result::Result<T, tch::TchError> {
-    fn ctx(self, context: impl FnOnce() -> String) -> Result<T> {
-        self.map_err(|source| ExportError::Torch { context: context(), source })
-    }
-}
+crate::torch_context!(ExportError);

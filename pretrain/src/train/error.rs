@@ -39,13 +39,4 @@ impl TrainError {
     }
 }
 
-/// Attaches context to tch's fallible (`f_*`) calls.
-pub(crate) trait TorchContext<T> {
-    fn ctx(self, context: impl FnOnce() -> String) -> Result<T>;
-}
-
-impl<T> TorchContext<T> for std::result::Result<T, tch::TchError> {
-    fn ctx(self, context: impl FnOnce() -> String) -> Result<T> {
-        self.map_err(|source| TrainError::Torch { context: context(), source })
-    }
-}
+crate::torch_context!(TrainError);
