@@ -26,6 +26,8 @@ pub struct Assembler {
     pub want_u8: bool,
     pub want_f32: bool,
     pub with_masks: bool,
+    /// Read and decode the image column (false for `output = "none"`).
+    pub with_frames: bool,
     lut: Box<[[f32; 256]; 3]>,
 }
 
@@ -50,6 +52,7 @@ impl Assembler {
             want_u8: cfg.output.wants_u8(),
             want_f32: cfg.output.wants_f32(),
             with_masks: cfg.with_masks,
+            with_frames: cfg.output.wants_frames(),
             lut: Box::new(preprocess::f32_lut(cfg.normalize)),
         }
     }
@@ -94,12 +97,14 @@ impl Assembler {
                 first_frame: s.start as u64,
                 camera: &ds.cameras[s.camera],
                 with_masks: self.with_masks,
+                with_frames: self.with_frames,
                 state_dim: ds.state_dim,
             },
         )
     }
 
-    /// Decodes and preprocesses frame `o.t` of a clip into its output slots; returns the crop offset.
+    /// Decodes and preprocesses frame `o.t` of a clip into its output slots; returns the crop offset
+    /// ((0, 0) without frames: the offset needs the decoded size).
     fn frame(&self, s: &ClipSpec, c: &ClipRows, o: FrameOut) -> Result<(u32, u32)> {
         let (r, ds) = (self.resolution, &self.datasets[s.dataset]);
         let camera = &ds.cameras[s.camera];
@@ -112,21 +117,25 @@ impl Assembler {
             column,
             reason,
         };
-        let img = crate::image::decode_rgb(&c.frames[o.t]).map_err(|e| bad(image_column(camera), e.to_string()))?;
-        let cb = CropBox::new(img.width, img.height, self.short_side, r, s.crop_frac);
-        let rgb = preprocess::resize_crop_rgb(&img, &cb, r, self.filter).map_err(|e| bad(image_column(camera), e))?;
-        if let Some(dst) = o.u8 {
-            preprocess::write_planar_u8(&rgb, r as usize, s.flip, dst);
-        }
-        if let Some(dst) = o.f32 {
-            preprocess::write_planar_f32(&rgb, r as usize, s.flip, &self.lut, dst);
+        let mut offset = (0, 0);
+        if let Some(bytes) = c.frames.get(o.t) {
+            let img = crate::image::decode_rgb(bytes).map_err(|e| bad(image_column(camera), e.to_string()))?;
+            let cb = CropBox::new(img.width, img.height, self.short_side, r, s.crop_frac);
+            let rgb = preprocess::resize_crop_rgb(&img, &cb, r, self.filter).map_err(|e| bad(image_column(camera), e))?;
+            if let Some(dst) = o.u8 {
+                preprocess::write_planar_u8(&rgb, r as usize, s.flip, dst);
+            }
+            if let Some(dst) = o.f32 {
+                preprocess::write_planar_f32(&rgb, r as usize, s.flip, &self.lut, dst);
+            }
+            offset = cb.offset;
         }
         if let (Some(dst), Some(ms)) = (o.mask, &c.masks) {
             let m = crate::image::decode_mask(&ms[o.t]).map_err(|e| bad(mask_column(camera), e.to_string()))?;
             let mb = CropBox::new(m.width, m.height, self.short_side, r, s.crop_frac);
             preprocess::mask_nearest(&m, &mb, r, s.flip, dst);
         }
-        Ok(cb.offset)
+        Ok(offset)
     }
 
     fn meta(&self, s: &ClipSpec, c: ClipRows, crop_offset: (u32, u32)) -> ClipMeta {

@@ -23,6 +23,9 @@ pub enum OutputKind {
     F32,
     /// Both buffers.
     Both,
+    /// No pixels: image columns are neither read nor decoded (metadata and masks only), e.g. for training from
+    /// a feature cache keyed by the clips' (dataset, camera, episode, frames).
+    None,
 }
 
 impl OutputKind {
@@ -31,6 +34,9 @@ impl OutputKind {
     }
     pub fn wants_f32(self) -> bool {
         matches!(self, OutputKind::F32 | OutputKind::Both)
+    }
+    pub fn wants_frames(self) -> bool {
+        self != OutputKind::None
     }
 }
 

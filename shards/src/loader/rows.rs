@@ -49,6 +49,8 @@ pub struct ClipRequest<'a> {
     pub first_frame: u64,
     pub camera: &'a str,
     pub with_masks: bool,
+    /// Read the image column (empty `frames` otherwise).
+    pub with_frames: bool,
     pub state_dim: usize,
 }
 
@@ -60,8 +62,10 @@ pub fn read_clip(src: &dyn RowSource, req: &ClipRequest) -> Result<ClipRows> {
         TASK.to_string(),
         ACTION.to_string(),
         STATE.to_string(),
-        image_column(req.camera),
     ];
+    if req.with_frames {
+        columns.push(image_column(req.camera));
+    }
     if req.with_masks {
         columns.push(mask_column(req.camera));
     }
@@ -136,7 +140,7 @@ pub fn read_clip(src: &dyn RowSource, req: &ClipRequest) -> Result<ClipRows> {
     Ok(ClipRows {
         rows: picked.iter().map(|&j| req.rows.start + j).collect(),
         frame_indices: picked.iter().map(|&j| frames[j] as u64).collect(),
-        frames: binary(&image_column(req.camera))?,
+        frames: if req.with_frames { binary(&image_column(req.camera))? } else { Vec::new() },
         masks: if req.with_masks { Some(binary(&mask_column(req.camera))?) } else { None },
         actions: floats(ACTION, 7)?,
         states: floats(STATE, req.state_dim)?,

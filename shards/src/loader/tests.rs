@@ -238,6 +238,19 @@ fn masks_are_nearest_resized_and_flip_with_the_frames() {
 }
 
 #[test]
+fn output_none_gives_the_same_clips_and_masks_without_pixels() {
+    let cfg = LoaderConfig { with_masks: true, cameras: BTreeMap::new(), crop: CropMode::Center, ..config() };
+    let full = take(&mut loader(cfg.clone(), None).unwrap(), 3);
+    let bare = take(&mut loader(LoaderConfig { output: OutputKind::None, ..cfg }, None).unwrap(), 3);
+    for (f, b) in full.iter().zip(&bare) {
+        assert!(b.frames_u8.is_none() && b.frames_f32.is_none());
+        assert_eq!(f.masks, b.masks);
+        let key = |m: &ClipMeta| (m.clip_id, m.dataset.clone(), m.episode_index, m.camera.clone(), m.frame_indices.clone(), m.flipped);
+        assert_eq!(f.meta.iter().map(key).collect::<Vec<_>>(), b.meta.iter().map(key).collect::<Vec<_>>());
+    }
+}
+
+#[test]
 fn dataset_frequencies_follow_the_weights() {
     // Weights 1 : 2 (the mixture's modes are resolved by `Mixture::probabilities`; see tests/clips_*.rs).
     let cfg = LoaderConfig { clip_len: 2, fps: None, ..config() };
