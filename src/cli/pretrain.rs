@@ -143,7 +143,7 @@ pub fn run_bench(a: BenchArgs) -> super::Exit {
     let cfg_json = serde_json::to_string(&cfg)?;
     let out = std::process::Command::new("python")
         .args(["tests/python/bench_train_reference.py", "--steps", &a.steps.to_string(), "--device", &a.device])
-        .args(["--threads", &tch::get_num_threads().to_string(), "--config-json", &cfg_json])
+        .args(["--threads", &tch::get_num_threads().to_string(), "--config-json", &cfg_json, "--shape-json", &r.reference.to_string()])
         .output()
         .context("running the PyTorch reference (python on PATH; source scripts/env.sh)")?;
     anyhow::ensure!(out.status.success(), "PyTorch reference failed: {}", String::from_utf8_lossy(&out.stderr));

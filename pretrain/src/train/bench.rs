@@ -1,5 +1,7 @@
-//! `spotlight bench train`: timed optimizer steps of a config in a throw-away run directory.
-use super::{PretrainConfig, Result, RunOptions, TrainError, Trainer};
+//! `spotlight bench train`: timed optimizer steps of a config in a throw-away run directory, and the
+//! shapes an equivalent PyTorch step needs (tests/python/bench_train_reference.py).
+use super::backbone::Backbone;
+use super::{PretrainConfig, Result, RunOptions, TrainError, Trainer, io_dims};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
@@ -8,16 +10,20 @@ use std::time::Instant;
 pub struct TrainBench {
     pub steps_per_s: f64,
     pub clips_per_s: f64,
+    /// What the PyTorch reference must build to time the same step: batch shape, feature size and the
+    /// backbone (`color_patches`, `dinov2` with its architecture, or `cache` = precomputed features).
+    pub reference: serde_json::Value,
 }
 
-/// 3 warm-up steps, then `steps` timed ones (data generation included, as in training).
+/// 3 warm-up steps, then `steps` timed ones (data loading included, as in training).
 pub fn bench_train(cfg: &PretrainConfig, device: tch::Device, steps: u64) -> Result<TrainBench> {
     let dir = std::env::temp_dir().join(format!("spotlight-bench-train-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let opts = RunOptions { run_dir: dir.clone(), device, resume: false, stop: Arc::new(AtomicBool::new(false)) };
     let mut t = Trainer::new(cfg.clone(), opts)?;
+    let mut clips_per_step = 0.0;
     for _ in 0..3 {
-        t.train_step()?;
+        clips_per_step = t.train_step()?.clips;
     }
     let start = Instant::now();
     let mut clips = 0.0;
@@ -29,6 +35,30 @@ pub fn bench_train(cfg: &PretrainConfig, device: tch::Device, steps: u64) -> Res
         tch::Cuda::synchronize(i as i64);
     }
     let dt = start.elapsed().as_secs_f64();
+    let reference = reference_spec(cfg, &t.backbone, clips_per_step)?;
     std::fs::remove_dir_all(&dir).map_err(|e| TrainError::io(&dir, e))?;
-    Ok(TrainBench { steps_per_s: steps.max(1) as f64 / dt, clips_per_s: clips / dt })
+    Ok(TrainBench { steps_per_s: steps.max(1) as f64 / dt, clips_per_s: clips / dt, reference })
+}
+
+fn reference_spec(cfg: &PretrainConfig, bb: &Backbone, clips_per_step: f64) -> Result<serde_json::Value> {
+    let (io, grid) = io_dims(cfg, bb)?;
+    let (h, w) = super::frame_size(cfg);
+    let clip_len = match cfg.data.source {
+        super::config::DataSource::Synthetic => cfg.data.synthetic.clip_len,
+        _ => cfg.data.loader.clip_len,
+    };
+    let backbone = match bb {
+        Backbone::ColorPatches(c) => serde_json::json!({"kind": "color_patches", "patch": c.patch(), "sigma": cfg.backbone.sigma, "chroma": c.chroma()}),
+        Backbone::Dinov2 { model, .. } => {
+            let a = model.config();
+            serde_json::json!({"kind": "dinov2", "embed_dim": a.embed_dim, "depth": a.depth, "num_heads": a.num_heads,
+                "patch": a.patch_size, "pos_grid": a.native_grid, "registers": a.num_register_tokens})
+        }
+        Backbone::Cache(_) => serde_json::json!({"kind": "cache"}),
+    };
+    Ok(serde_json::json!({
+        "batch_size": (clips_per_step as usize / cfg.optim.grad_accum.max(1)).max(1), "grad_accum": cfg.optim.grad_accum,
+        "clip_len": clip_len, "height": h, "width": w, "grid": [grid.0, grid.1],
+        "feature_dim": io.feature_dim, "precision": cfg.train.precision, "backbone": backbone,
+    }))
 }
