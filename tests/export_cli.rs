@@ -38,6 +38,7 @@ fn tiny_export(dir: &Path) -> PathBuf {
         weights_sha256: None,
         color_sigma: 3.0,
         color_seed: 11,
+        color_chroma: false,
     };
     let spec = ExportModel::from_trainer(&cfg, io, backbone, InputSpec { resolution: [24, 24], mean: [0.0; 3], std: [1.0; 3] });
     let out = dir.join("export");

@@ -5,7 +5,8 @@
 //! ```text
 //! <out>/features.json                                   # written last, atomically
 //! <out>/<dataset>/<split>/<shard stem>/<camera>-<k:05>.safetensors
-//!     features [F, P, D] (f16|f32), cls [F, D], episode_index [F] i64, frame_index [F] i64
+//!     features [F, P, D] (f16|f32), cls [F, D], episode_index [F] i64, frame_index [F] i64,
+//!     keys [F, P, D] (last-block attention keys, only with `keys = true`: the temporal-similarity target)
 //!     metadata: fingerprint (settings + source sha256), dataset, camera, shard
 //! ```
 //! Chunks are planned from the source manifest's `episode_frames`, so a rerun finds the same chunk names;
@@ -85,6 +86,9 @@ pub struct FeatureConfig {
     pub chunk_frames: usize,
     /// Cameras to cache; empty = every camera of each dataset.
     pub cameras: Vec<String>,
+    /// Also store the last block's attention keys (needed to train with the temporal-similarity loss from
+    /// the cache; doubles its size).
+    pub keys: bool,
 }
 
 impl Default for FeatureConfig {
@@ -98,6 +102,7 @@ impl Default for FeatureConfig {
             crop: Crop::Center,
             chunk_frames: 256,
             cameras: Vec::new(),
+            keys: false,
         }
     }
 }
@@ -204,7 +209,7 @@ fn fingerprint(cfg: &FeatureConfig, model: &Dinov2, weights_sha256: &str, source
     serde_json::json!({
         "weights_sha256": weights_sha256, "model": format!("{:?}", model.config()), "precision": format!("{:?}", model.kind()),
         "resolution": cfg.resolution, "layer": cfg.layer, "dtype": cfg.dtype, "crop": cfg.crop,
-        "chunk_frames": cfg.chunk_frames, "source_sha256": source_sha256,
+        "chunk_frames": cfg.chunk_frames, "source_sha256": source_sha256, "keys": cfg.keys,
     })
     .to_string()
 }
@@ -257,6 +262,7 @@ struct Pending {
     frame: Vec<i64>,
     feats: Vec<Tensor>,
     cls: Vec<Tensor>,
+    keys: Vec<Tensor>,
 }
 
 /// Computes and writes every chunk of `plans` not yet done. The key and image columns of one chunk are
@@ -354,6 +360,9 @@ fn run_batch(cfg: &FeatureConfig, model: &Dinov2, url: &str, images: &LargeBinar
     let kind = cfg.dtype.kind();
     p.feats.push(out.layer(cfg.layer)?.to_device(tch::Device::Cpu).to_kind(kind));
     p.cls.push(out.cls.to_device(tch::Device::Cpu).to_kind(kind));
+    if cfg.keys {
+        p.keys.push(out.keys.to_device(tch::Device::Cpu).to_kind(kind));
+    }
     summary.frames_computed += range.len();
     Ok(())
 }
@@ -370,7 +379,12 @@ fn write_chunk(path: &Path, entry: &ChunkEntry, p: Pending, fingerprint: &str) -
         ("camera".to_string(), entry.camera.clone()),
         ("shard".to_string(), entry.shard.clone()),
     ]);
-    st_io::write(path, &[("features", &feats), ("cls", &cls), ("episode_index", &ep), ("frame_index", &fr)], meta)
+    let keys = if p.keys.is_empty() { None } else { Some(Tensor::f_cat(&p.keys, 0).ctx(|| path.display().to_string())?) };
+    let mut tensors = vec![("features", &feats), ("cls", &cls), ("episode_index", &ep), ("frame_index", &fr)];
+    if let Some(k) = &keys {
+        tensors.push(("keys", k));
+    }
+    st_io::write(path, &tensors, meta)
 }
 
 /// Features of some frames of one episode, as f32 on the CPU.
@@ -380,6 +394,22 @@ pub struct CachedFrames {
     pub features: Tensor,
     /// [T, D]
     pub cls: Tensor,
+    /// [T, P, D] last-block keys, when the cache was built with `keys = true`.
+    pub keys: Option<Tensor>,
+}
+
+/// One chunk file held in memory by the reader.
+struct LoadedChunk {
+    index: usize,
+    features: Tensor,
+    cls: Tensor,
+    keys: Option<Tensor>,
+}
+
+impl std::fmt::Debug for FeatureCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("FeatureCache").field("root", &self.root).field("frames", &self.manifest.frames).finish()
+    }
 }
 
 /// Read side of the cache: features for (dataset, camera, episode, frames). Holds the last chunk it read,
@@ -389,7 +419,7 @@ pub struct FeatureCache {
     manifest: CacheManifest,
     /// (dataset, camera, episode) → (chunk, first row, frames)
     index: HashMap<(String, String, u64), (usize, usize, usize)>,
-    current: RefCell<Option<(usize, Tensor, Tensor)>>,
+    current: RefCell<Option<LoadedChunk>>,
 }
 
 impl FeatureCache {
@@ -431,15 +461,17 @@ impl FeatureCache {
             return Err(BackboneError::Cache { path: self.root.display().to_string(), reason: format!("frame {f} out of range: episode {episode} has {len} frames") });
         }
         let mut cur = self.current.borrow_mut();
-        if cur.as_ref().map(|c| c.0) != Some(chunk) {
+        if cur.as_ref().map(|c| c.index) != Some(chunk) {
             let rel = &self.manifest.chunks[chunk].path;
             let path = self.root.join(rel);
             let mut loaded = st_io::read(&path)?;
-            *cur = Some((chunk, loaded.take(&path, "features")?, loaded.take(&path, "cls")?));
+            let keys = if self.manifest.config.keys { Some(loaded.take(&path, "keys")?) } else { None };
+            *cur = Some(LoadedChunk { index: chunk, features: loaded.take(&path, "features")?, cls: loaded.take(&path, "cls")?, keys });
         }
-        let (_, feats, cls) = cur.as_ref().ok_or_else(|| BackboneError::Cache { path: self.root.display().to_string(), reason: "chunk not loaded".into() })?;
+        let c = cur.as_ref().ok_or_else(|| BackboneError::Cache { path: self.root.display().to_string(), reason: "chunk not loaded".into() })?;
         let rows = Tensor::from_slice(&frames.iter().map(|f| start as i64 + f).collect::<Vec<_>>());
-        Ok(CachedFrames { features: feats.index_select(0, &rows).to_kind(Kind::Float), cls: cls.index_select(0, &rows).to_kind(Kind::Float) })
+        let pick = |t: &Tensor| t.index_select(0, &rows).to_kind(Kind::Float);
+        Ok(CachedFrames { features: pick(&c.features), cls: pick(&c.cls), keys: c.keys.as_ref().map(pick) })
     }
 }
 

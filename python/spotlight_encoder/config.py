@@ -45,6 +45,7 @@ class BackboneConfig:
     # color_patches only: the Rust trainer redraws its map from (sigma, seed); Python uses the stored tensors.
     color_sigma: float = 4.0
     color_seed: int = 0
+    color_chroma: bool = False  # the map takes rgb - mean(rgb) (hue/saturation only)
 
 
 @dataclass

@@ -54,7 +54,7 @@ def build_modules(cfg: ModelConfig, with_backbone: bool = True) -> dict:
     b, s = cfg.backbone, cfg.slots
     backbone = None
     if with_backbone and b.kind == "color_patches":
-        backbone = ColorPatches(b.patch_size, b.embed_dim)
+        backbone = ColorPatches(b.patch_size, b.embed_dim, chroma=b.color_chroma)
     elif with_backbone:
         backbone = Dinov2(
             embed_dim=b.embed_dim, depth=b.depth, num_heads=b.num_heads, patch_size=b.patch_size,

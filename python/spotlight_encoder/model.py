@@ -236,18 +236,22 @@ class Dinov2(nn.Module):
 
 class ColorPatches(nn.Module):
     """The trainer's CPU-cheap stand-in backbone (pretrain/src/model/color_patches.rs): mean colour of each
-    patch through a fixed random Fourier map, sqrt(2/dim) * cos(rgb @ proj + phase). Its tokens are also its
-    "keys". proj (3, dim) and phase (dim) are stored in the export (the Rust side draws them from a PCG stream)."""
+    patch through a fixed random Fourier map, sqrt(2/dim) * cos(rgb @ proj + phase); with chroma, of
+    rgb - mean(rgb) (hue/saturation only). Its tokens are also its "keys". proj (3, dim) and phase (dim) are
+    stored in the export (the Rust side draws them from a PCG stream)."""
 
-    def __init__(self, patch_size: int, dim: int):
+    def __init__(self, patch_size: int, dim: int, chroma: bool = False):
         super().__init__()
         self.patch_size = patch_size
+        self.chroma = chroma
         self.proj = nn.Parameter(torch.zeros(3, dim))
         self.phase = nn.Parameter(torch.zeros(dim))
 
     def forward(self, pixels: torch.Tensor) -> BackboneOutput:
         p = self.patch_size
         tokens = F.avg_pool2d(pixels, p, p).flatten(2).transpose(1, 2)  # (N, h*w, 3), row-major
+        if self.chroma:
+            tokens = tokens - tokens.mean(dim=-1, keepdim=True)
         feats = torch.cos(tokens @ self.proj + self.phase) * math.sqrt(2.0 / self.phase.shape[0])
         return BackboneOutput(features=feats, keys=feats, cls=feats.mean(dim=1))
 

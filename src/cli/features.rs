@@ -95,6 +95,9 @@ pub struct Args {
     /// Only these cameras (repeatable); default all.
     #[arg(long = "camera")]
     cameras: Vec<String>,
+    /// Also store the last block's attention keys (to train with the temporal-similarity loss from the cache).
+    #[arg(long)]
+    keys: bool,
 }
 
 pub fn run(a: Args) -> super::Exit {
@@ -107,6 +110,7 @@ pub fn run(a: Args) -> super::Exit {
         crop: parse_crop(&a.crop)?,
         chunk_frames: a.chunk_frames,
         cameras: a.cameras,
+        keys: a.keys,
     };
     let shards = spotlight_shards::Location::parse(&a.shards)?;
     let model = a.model.load()?;

@@ -144,7 +144,7 @@ fn build_backbone(spec: &BackboneSpec, tensors: &mut BTreeMap<String, Tensor>, s
     match spec.kind {
         BackboneKind::ColorPatches => {
             // Redrawn from (sigma, seed) exactly as in training; the stored copy (for Python) must agree.
-            let c = ColorPatches::new(spec.patch_size, spec.embed_dim, spec.color_sigma, spec.color_seed, device);
+            let c = ColorPatches::new(spec.patch_size, spec.embed_dim, spec.color_sigma, spec.color_seed, spec.color_chroma, device);
             let (proj, phase) = c.tensors();
             for (name, t) in [("proj", proj), ("phase", phase)] {
                 let key = format!("{BACKBONE_PREFIX}{name}");

@@ -81,6 +81,9 @@ pub struct BackboneSpec {
     pub weights_sha256: Option<String>,
     pub color_sigma: f64,
     pub color_seed: u64,
+    /// `color_patches` on `rgb − mean(rgb)` (absent in older exports = false).
+    #[serde(default)]
+    pub color_chroma: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -253,6 +256,7 @@ impl ExportModel {
             weights_sha256: None,
             color_sigma: 0.0,
             color_seed: 0,
+            color_chroma: false,
         };
         let mean = crate::backbone::preprocess::IMAGENET_MEAN;
         let std = crate::backbone::preprocess::IMAGENET_STD;

@@ -104,6 +104,6 @@ pub fn write_overlays(dir: &Path, frames: &Tensor, enc: &Encoded) -> Result<()> 
     let grid = (m[3], m[4]);
     let labels = crate::train::eval::masks_to_labels(&enc.masks.flatten(3, 4), grid, (h, w));
     let data = Vec::<f32>::try_from(frames.to_kind(Kind::Float).contiguous().flatten(0, -1)).ctx(|| "frames to host".into())?;
-    let clips = Clips { b: b as usize, t: t as usize, h: h as usize, w: w as usize, frames: data, masks: None };
+    let clips = Clips { b: b as usize, t: t as usize, h: h as usize, w: w as usize, frames: data, masks: None, refs: Vec::new() };
     Ok(crate::viz::write_pictures(dir, "encode", &clips, &labels, b as usize)?)
 }

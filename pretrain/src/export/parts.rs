@@ -102,17 +102,23 @@ impl Parts {
                     weights_sha256: None,
                     color_sigma: cfg.backbone.sigma,
                     color_seed: cfg.backbone.seed,
+                    color_chroma: cfg.backbone.chroma,
                 };
                 // The synthetic source feeds [0, 1] RGB straight to this backbone.
                 (spec, InputSpec { resolution: [res_h, res_w], mean: [0.0; 3], std: [1.0; 3] }, io)
             }
-            TrainBackbone::Dinov2 => {
+            TrainBackbone::Dinov2 | TrainBackbone::FeatureCache => {
+                // A cache-trained run exports the DINOv2 the cache was computed with.
+                let bb_cfg = match cfg.backbone.kind {
+                    TrainBackbone::FeatureCache => cache_backbone(&cfg, &dir)?,
+                    _ => cfg.backbone.clone(),
+                };
                 // The exported encoder reconstructs pre-norm tokens (it drops the final norm).
-                if cfg.backbone.layer != Layer::Prenorm {
+                if bb_cfg.layer != Layer::Prenorm {
                     return Err(ExportError::format(&dir, "backbone.layer = \"normed\": export supports prenorm-trained runs only"));
                 }
                 // Same weights and interpolation rule as in training (backbone.weights / backbone.interpolation).
-                let bb = Backbone::new(&cfg.backbone, Device::Cpu)?;
+                let bb = Backbone::new(&bb_cfg, Device::Cpu)?;
                 let (io, _) = crate::train::io_dims(&cfg, &bb)?;
                 let Backbone::Dinov2 { model, .. } = &bb else {
                     return Err(ExportError::format(&dir, "backbone.kind = dinov2 built another backbone"));
@@ -150,7 +156,7 @@ impl Parts {
         let b = &spec.backbone;
         match b.kind {
             BackboneKind::ColorPatches => {
-                let c = crate::model::color_patches::ColorPatches::new(b.patch_size, b.embed_dim, b.color_sigma, b.color_seed, Device::Cpu);
+                let c = crate::model::color_patches::ColorPatches::new(b.patch_size, b.embed_dim, b.color_sigma, b.color_seed, b.color_chroma, Device::Cpu);
                 let (proj, phase) = c.tensors();
                 tensors.insert(format!("{BACKBONE_PREFIX}proj"), proj.shallow_clone());
                 tensors.insert(format!("{BACKBONE_PREFIX}phase"), phase.shallow_clone());
@@ -214,6 +220,7 @@ pub(crate) fn dinov2_spec(model: &Dinov2) -> BackboneSpec {
         weights_sha256: None,
         color_sigma: 0.0,
         color_seed: 0,
+        color_chroma: false,
     }
 }
 
@@ -256,4 +263,32 @@ fn last_metrics(run_dir: &Path, step: u64) -> serde_json::Value {
         .or(lines.last())
         .cloned()
         .unwrap_or(serde_json::Value::Null)
+}
+
+/// The DINOv2 behind a feature-cache run: the weights, interpolation rule and layer recorded in the cache's
+/// features.json. The weights found there must be the ones the features were computed with (sha256 of the
+/// loaded parameters, as in every chunk's fingerprint).
+fn cache_backbone(cfg: &PretrainConfig, dir: &Path) -> Result<crate::train::backbone::BackboneConfig> {
+    let root = cfg.backbone.cache.clone().unwrap_or_default();
+    let cache = crate::features::FeatureCache::open(Path::new(&root)).map_err(|e| ExportError::format(dir, format!("backbone.cache `{root}`: {e}")))?;
+    let m = cache.manifest();
+    let bb = crate::train::backbone::BackboneConfig {
+        kind: TrainBackbone::Dinov2,
+        weights: Some(m.config.backbone.clone()),
+        interpolation: Some(m.interpolation),
+        layer: m.config.layer,
+        ..Default::default()
+    };
+    let model = crate::backbone::Dinov2::load_with(&m.config.backbone, &crate::backbone::LoadOptions { interpolation: Some(m.interpolation), ..Default::default() })
+        .map_err(|e| ExportError::format(dir, format!("the cache's backbone `{}`: {e}", m.config.backbone)))?;
+    let sha = crate::features::weights_sha256(&model).map_err(|e| ExportError::format(dir, e.to_string()))?;
+    if let Some(chunk) = m.chunks.first() {
+        let meta = crate::backbone::st_io::read_metadata(&Path::new(&root).join(&chunk.path)).map_err(|e| ExportError::format(dir, e.to_string()))?;
+        let fp: serde_json::Value = meta.get("fingerprint").and_then(|f| serde_json::from_str(f).ok()).unwrap_or_default();
+        // The hash covers the dtype as loaded: comparable only for caches computed in fp32.
+        if fp["precision"] == "Float" && fp["weights_sha256"] != sha.as_str() {
+            return Err(ExportError::format(dir, format!("`{}` is not the model the cache `{root}` was computed with (weights sha256 {sha} ≠ the cache's {})", m.config.backbone, fp["weights_sha256"])));
+        }
+    }
+    Ok(bb)
 }

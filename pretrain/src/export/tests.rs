@@ -33,6 +33,7 @@ pub(crate) fn tiny_spec() -> ExportModel {
         weights_sha256: None,
         color_sigma: 4.0,
         color_seed: 7,
+        color_chroma: true,
     };
     ExportModel::from_trainer(&cfg, io, backbone, InputSpec { resolution: [16, 16], mean: [0.0; 3], std: [1.0; 3] })
 }

@@ -9,10 +9,23 @@ pub struct Clips {
     pub t: usize,
     pub h: usize,
     pub w: usize,
-    /// RGB frames [B, T, 3, H, W] as the backbone expects them (in [0, 1] or ImageNet-normalised).
+    /// RGB frames [B, T, 3, H, W] as the backbone expects them (in [0, 1] or ImageNet-normalised); empty
+    /// when the run trains from a feature cache (the loader then reads no pixels).
     pub frames: Vec<f32>,
     /// Ground-truth instance ids [B, T, H, W] (0 = background), when the source has them.
     pub masks: Option<Vec<u8>>,
+    /// Where each clip's frames come from (shard sources; empty for the procedural source): the key a
+    /// feature cache is read with.
+    pub refs: Vec<ClipRef>,
+}
+
+/// One clip's (dataset, camera, episode, frame indices).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ClipRef {
+    pub dataset: String,
+    pub camera: String,
+    pub episode: u64,
+    pub frames: Vec<i64>,
 }
 
 impl Clips {

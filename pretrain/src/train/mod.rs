@@ -68,15 +68,17 @@ pub struct RunSummary {
 
 /// Builds the clip stream a config asks for (`holdout` = the held-out side, for evaluation).
 pub fn make_source(cfg: &PretrainConfig, holdout: bool) -> Result<Box<dyn ClipSource>> {
+    // Training from a feature cache needs no pixels; evaluation still reads them for the pictures.
+    let pixels = holdout || cfg.backbone.kind != backbone::BackboneKind::FeatureCache;
     match cfg.data.source {
         DataSource::Synthetic => {
             let split = if holdout { synthetic::Split::Holdout } else { synthetic::Split::Train };
             Ok(Box::new(synthetic::SyntheticSource::new(&cfg.data.synthetic, split)?))
         }
-        DataSource::Shards => Ok(Box::new(shards::ShardSource::new(&cfg.data.loader, &cfg.data.shards, holdout)?)),
+        DataSource::Shards => Ok(Box::new(shards::ShardSource::new(&cfg.data.loader, &cfg.data.shards, holdout, pixels)?)),
         DataSource::Embedded => {
             let (roots, _) = embedded::ensure(&cfg.data.embedded, &embedded::default_cache_root()?)?;
-            Ok(Box::new(shards::ShardSource::new(&cfg.data.loader, &roots, holdout)?))
+            Ok(Box::new(shards::ShardSource::new(&cfg.data.loader, &roots, holdout, pixels)?))
         }
     }
 }
@@ -92,12 +94,8 @@ pub fn frame_size(cfg: &PretrainConfig) -> (i64, i64) {
 
 /// Model I/O sizes implied by config + backbone.
 pub fn io_dims(cfg: &PretrainConfig, bb: &Backbone) -> Result<(IoDims, (i64, i64))> {
-    let (dim, patch) = bb.dims();
-    let (h, w) = frame_size(cfg);
-    if h % patch != 0 || w % patch != 0 {
-        return Err(TrainError::Other(format!("frames {h}×{w} are not a multiple of the backbone patch {patch}")));
-    }
-    let grid = (h / patch, w / patch);
+    let (dim, _) = bb.dims();
+    let grid = bb.grid(frame_size(cfg))?;
     let p = grid.0 * grid.1;
     let sim = if cfg.loss.similarity_weight > 0.0 { p } else { 0 };
     Ok((IoDims { feature_dim: dim, num_patches: p, sim_outputs: sim }, grid))
@@ -106,9 +104,7 @@ pub fn io_dims(cfg: &PretrainConfig, bb: &Backbone) -> Result<(IoDims, (i64, i64
 /// Backbone + slot model on one batch. `noise` (B, K, Ds) on the CPU.
 pub fn forward(model: &SlotModel, bb: &Backbone, clips: &Clips, noise: &Tensor, device: Device, kind: Kind) -> Result<(ModelOutput, Features)> {
     let (b, t) = (clips.b as i64, clips.t as i64);
-    let frames = clips.frames_tensor().to_device(device);
-    let s = frames.size();
-    let feats = bb.forward(&frames.view([b * t, 3, s[3], s[4]]))?;
+    let feats = bb.features(clips, device)?;
     let p = feats.tokens.size()[1];
     let tokens = feats.tokens.view([b, t, p, -1]);
     let keys = feats.keys.view([b, t, p, -1]);
@@ -149,9 +145,11 @@ impl Trainer {
                 run_dir.display()
             )));
         }
-        tch::manual_seed(cfg.seed as i64);
         let backbone = Backbone::for_run(&cfg, opts.device, kind)?;
         let (io, _) = io_dims(&cfg, &backbone)?;
+        // Seeded after the backbone is loaded, so the slot model's initial weights do not depend on whether
+        // loading drew random numbers (a live DINOv2 and its feature cache give the same model).
+        tch::manual_seed(cfg.seed as i64);
         let vs = nn::VarStore::new(opts.device);
         let model = SlotModel::new(&vs.root(), &cfg.model, io);
         let params: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();

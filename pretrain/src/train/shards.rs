@@ -1,5 +1,5 @@
 //! Clips from Spotlight shard roots through `spotlight_shards::loader::ClipLoader`.
-use super::data::{ClipSource, Clips};
+use super::data::{ClipRef, ClipSource, Clips};
 use super::error::{Result, TrainError};
 use spotlight_shards::Location;
 use spotlight_shards::loader::{ClipLoader, LoaderConfig, LoaderState, OutputKind, Subset};
@@ -11,13 +11,14 @@ pub struct ShardSource {
 }
 
 impl ShardSource {
-    /// `holdout` reads the held-out episodes (`eval slots`) instead of the training ones.
-    pub fn new(config: &LoaderConfig, roots: &[String], holdout: bool) -> Result<Self> {
+    /// `holdout` reads the held-out episodes (`eval slots`) instead of the training ones; `pixels = false`
+    /// reads no frames (training from a feature cache).
+    pub fn new(config: &LoaderConfig, roots: &[String], holdout: bool, pixels: bool) -> Result<Self> {
         if roots.is_empty() {
             return Err(TrainError::Data("data.source = \"shards\" but no shard roots (data.shards or --shards)".into()));
         }
         let mut config = config.clone();
-        config.output = OutputKind::F32;
+        config.output = if pixels { OutputKind::F32 } else { OutputKind::None };
         if holdout {
             // Without a holdout split (fraction 0, or explicit `eval --shards` roots) score every episode.
             config.subset = if config.holdout_fraction > 0.0 { Subset::Holdout } else { Subset::All };
@@ -40,8 +41,17 @@ impl ClipSource for ShardSource {
             .next_batch()
             .ok_or_else(|| TrainError::Data("the clip loader stopped".into()))?
             .map_err(|e| TrainError::Data(e.to_string()))?;
-        let frames = b.frames_f32.ok_or_else(|| TrainError::Data("the clip loader returned no f32 frames".into()))?;
-        Ok(Clips { b: b.b, t: b.t, h: b.h, w: b.w, frames, masks: b.masks })
+        let frames = match (self.config.output, b.frames_f32) {
+            (OutputKind::None, _) => Vec::new(),
+            (_, Some(f)) => f,
+            (_, None) => return Err(TrainError::Data("the clip loader returned no f32 frames".into())),
+        };
+        let refs = b
+            .meta
+            .iter()
+            .map(|m| ClipRef { dataset: m.dataset.clone(), camera: m.camera.clone(), episode: m.episode_index, frames: m.frame_indices.iter().map(|&f| f as i64).collect() })
+            .collect();
+        Ok(Clips { b: b.b, t: b.t, h: b.h, w: b.w, frames, masks: b.masks, refs })
     }
 
     fn state(&self) -> serde_json::Value {

@@ -118,7 +118,7 @@ impl ClipSource for SyntheticSource {
             self.render(clip, &mut frames[i * t * 3 * r * r..(i + 1) * t * 3 * r * r], &mut masks[i * t * r * r..(i + 1) * t * r * r]);
         }
         self.next_clip += b as u64;
-        Ok(Clips { b, t, h: r, w: r, frames, masks: Some(masks) })
+        Ok(Clips { b, t, h: r, w: r, frames, masks: Some(masks), refs: Vec::new() })
     }
 
     fn state(&self) -> serde_json::Value {

@@ -106,13 +106,16 @@ fn changing_k_at_inference_and_eval_runs() {
     assert!((0.0..=1.0).contains(&r.model.mbo));
 }
 
-/// Learning test on configs/pretrain/tiny.toml (the embedded sample's held-out episodes, colour-patch backbone):
-/// the feature-reconstruction loss must fall to under half its initial value (measured: 0.0193 → 0.0064).
-/// Held-out FG-ARI / mBO are computed and printed next to the untrained model and a K-stripe partition, but
-/// NOT asserted: in this budget the decoder collapses to one slot explaining the frame (measured FG-ARI 0.015
-/// vs untrained 0.012 vs stripes 0.283), so object binding is not shown yet (see docs/configs.md).
+/// Learning test on configs/pretrain/tiny.toml: 1500 steps (~1.7 min on one core) on the embedded sample's
+/// training episodes, scored on 64 clips of its held-out episodes.
+///
+/// Asserted: the feature loss falls below half its initial value (measured 0.0167 → 0.00068), and the
+/// decoder masks' FG-ARI beats the trivial baseline of the same architecture untrained (same seed, same
+/// slot noise, same clips) by ≥ 0.10 (measured 0.222 vs 0.044; mBO 0.061 vs 0.032). Printed, not asserted:
+/// K vertical stripes score higher (FG-ARI 0.441: the fixtures' small objects are spread across the frame),
+/// so this shows learning, not object discovery at the level of a long GPU run (docs/configs.md).
 #[test]
-fn tiny_config_loss_falls() {
+fn tiny_config_learns_on_the_embedded_sample() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/pretrain/tiny.toml");
     let cfg = PretrainConfig::load(&path).unwrap();
     let steps = cfg.train.steps;
@@ -133,5 +136,66 @@ fn tiny_config_loss_falls() {
     eprintln!("loss {:.5} -> {:.5}; eval {}", mean(&first), mean(&last), serde_json::to_string_pretty(&r).unwrap_or_default());
     assert!(mean(&last) < 0.5 * mean(&first), "loss did not halve: {} -> {}", mean(&first), mean(&last));
     assert_eq!(r.model.clips, 64);
+    assert!(r.model.fg_ari >= r.untrained.fg_ari + 0.10, "FG-ARI {:.3} does not beat the untrained model's {:.3} by 0.10", r.model.fg_ari, r.untrained.fg_ari);
     assert!(tmp.path().join("viz").join(format!("step-{steps:08}.png")).is_file());
+}
+
+/// `backbone.kind = "feature_cache"`: a run on `spotlight features` output of a (random, tiny) DINOv2 gives
+/// the same losses as the same run with that DINOv2 live (tolerance 1e-5 relative: both see the same decoded
+/// pixels; only the float path of the ImageNet normalisation differs), similarity loss included; the loader
+/// reads no pixels; augmentations the cache cannot hold and a cache without keys are refused by name.
+#[test]
+fn training_from_the_feature_cache_matches_the_live_backbone() {
+    use crate::backbone::{Dinov2, Dinov2Config, st_io};
+    use crate::features::{self, CacheDtype, FeatureConfig};
+    use backbone::{BackboneConfig, BackboneKind};
+    let tmp = tempfile::tempdir().unwrap();
+    let emb = embedded::EmbeddedConfig { episodes: 6, steps_min: 4, steps_max: 6, size: 56, ..Default::default() };
+    let (roots, _) = embedded::ensure(&emb, &tmp.path().join("sample")).unwrap();
+    let weights = tmp.path().join("dino.safetensors");
+    let arch = Dinov2Config { embed_dim: 32, depth: 2, num_heads: 2, mlp_hidden: 64, native_grid: 4, ..Default::default() };
+    let dino = Dinov2::from_config_random(arch, 5, Device::Cpu).unwrap();
+    let vars = dino.var_store().variables();
+    st_io::write(&weights, &vars.iter().map(|(k, v)| (k.as_str(), v)).collect::<Vec<_>>(), Default::default()).unwrap();
+    let model = Dinov2::load(weights.to_str().unwrap(), Device::Cpu, tch::Kind::Float).unwrap();
+    let cache = tmp.path().join("features");
+    let fc = FeatureConfig { backbone: weights.display().to_string(), resolution: 56, dtype: CacheDtype::F32, batch: 8, keys: true, ..Default::default() };
+    let src = spotlight_shards::Location::parse(&roots[0]).unwrap();
+    features::build(&fc, &model, &src, &cache).unwrap();
+
+    let mut live = small_config();
+    live.data.source = config::DataSource::Shards;
+    live.data.shards = roots.clone();
+    live.data.loader.clip_len = 2;
+    live.data.loader.resolution = 56;
+    live.data.loader.batch_size = 2;
+    live.data.loader.normalize = true;
+    live.backbone = BackboneConfig { kind: BackboneKind::Dinov2, weights: Some(weights.display().to_string()), ..Default::default() };
+    let mut cached = live.clone();
+    cached.backbone = BackboneConfig { kind: BackboneKind::FeatureCache, cache: Some(cache.display().to_string()), ..Default::default() };
+    let run = |cfg: &PretrainConfig, name: &str| {
+        let dir = tmp.path().join(name);
+        Trainer::new(cfg.clone(), opts(&dir, false)).unwrap().run(3, |_| {}).unwrap();
+        losses(&dir).into_iter().map(|(s, bits)| (s, f64::from_bits(bits))).collect::<Vec<_>>()
+    };
+    let (a, b) = (run(&live, "live"), run(&cached, "cached"));
+    assert_eq!(a.len(), 3);
+    for ((s, x), (_, y)) in a.iter().zip(&b) {
+        assert!((x - y).abs() <= 1e-5 * x.abs(), "step {s}: live loss {x} vs cached {y}");
+    }
+    // The cache-trained run exports the DINOv2 the cache names.
+    let exported = crate::export::Parts::from_run(&tmp.path().join("cached")).unwrap();
+    assert_eq!(exported.spec.backbone.embed_dim, 32);
+
+    let refused = |cfg: PretrainConfig, name: &str| Trainer::new(cfg, opts(&tmp.path().join(name), false)).err().map(|e| e.to_string()).unwrap_or_default();
+    let mut flip = cached.clone();
+    flip.data.loader.hflip_prob = 0.5;
+    let e = refused(flip, "flip");
+    assert!(e.contains("hflip_prob = 0") && e.contains("backbone.cache"), "{e}");
+    let no_keys = tmp.path().join("features-nokeys");
+    features::build(&FeatureConfig { keys: false, ..fc }, &model, &src, &no_keys).unwrap();
+    let mut sim = cached.clone();
+    sim.backbone.cache = Some(no_keys.display().to_string());
+    let e = refused(sim, "sim");
+    assert!(e.contains("--keys"), "{e}");
 }
