@@ -40,19 +40,27 @@ pub struct Args {
     /// Continue from the newest checkpoint in --out (exactly: same data, noise and optimizer state).
     #[arg(long)]
     pub resume: bool,
+    /// Train from this `spotlight features` cache instead of running the backbone (sets
+    /// `backbone.kind = "feature_cache"`, `backbone.cache`).
+    #[arg(long)]
+    pub feature_cache: Option<String>,
 }
 
-fn load_config(path: &std::path::Path, shards: &[String]) -> anyhow::Result<PretrainConfig> {
+fn load_config(path: &std::path::Path, shards: &[String], feature_cache: Option<&str>) -> anyhow::Result<PretrainConfig> {
     let mut cfg = PretrainConfig::load(path)?;
     if !shards.is_empty() {
         cfg.data.source = DataSource::Shards;
         cfg.data.shards = shards.to_vec();
     }
+    if let Some(cache) = feature_cache {
+        cfg.backbone.kind = train::backbone::BackboneKind::FeatureCache;
+        cfg.backbone.cache = Some(cache.to_string());
+    }
     Ok(cfg)
 }
 
 pub fn run(a: Args) -> super::Exit {
-    let cfg = load_config(&a.config, &a.shards)?;
+    let cfg = load_config(&a.config, &a.shards, a.feature_cache.as_deref())?;
     if cfg.data.source == DataSource::Embedded {
         // Generate (first use) or find the cached sample now, so the user sees where it lives.
         let root = train::embedded::default_cache_root()?;
@@ -130,13 +138,20 @@ pub struct BenchArgs {
     /// Skip the PyTorch reference (python/spotlight_encoder twin via tests/python/bench_train_reference.py).
     #[arg(long)]
     pub no_reference: bool,
+    /// Shard roots (as `pretrain --shards`).
+    #[arg(long, num_args = 1..)]
+    pub shards: Vec<String>,
+    /// Time training from this feature cache instead of the live backbone (as `pretrain --feature-cache`).
+    #[arg(long)]
+    pub feature_cache: Option<String>,
 }
 
 pub fn run_bench(a: BenchArgs) -> super::Exit {
-    let cfg = load_config(&a.config, &[])?;
+    let cfg = load_config(&a.config, &a.shards, a.feature_cache.as_deref())?;
     let device = parse_device(&a.device)?;
     let r = train::bench::bench_train(&cfg, device, a.steps)?;
-    println!("spotlight train step ({}, {} threads): {:.2} steps/s, {:.1} clips/s", a.device, tch::get_num_threads(), r.steps_per_s, r.clips_per_s);
+    let backbone = r.reference["backbone"]["kind"].as_str().unwrap_or("?").to_string();
+    println!("spotlight train step ({}, {} threads, backbone {backbone}): {:.2} steps/s, {:.1} clips/s", a.device, tch::get_num_threads(), r.steps_per_s, r.clips_per_s);
     if a.no_reference {
         return Ok(std::process::ExitCode::SUCCESS);
     }
