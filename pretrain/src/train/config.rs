@@ -82,7 +82,8 @@ impl Default for DataConfig {
 pub enum Precision {
     /// fp32 everywhere.
     Fp32,
-    /// bf16 activations and matmuls on CUDA, fp32 master weights, optimizer and LayerNorm (CPU: refused).
+    /// bf16 activations and matmuls, fp32 master weights, optimizer and LayerNorm (meant for CUDA; on the
+    /// CPU it runs the same path, slowly, for checks).
     Bf16,
 }
 

@@ -134,7 +134,11 @@ impl Trainer {
         let kind = match (cfg.train.precision, opts.device) {
             (Precision::Fp32, _) => Kind::Float,
             (Precision::Bf16, Device::Cuda(_)) => Kind::BFloat16,
-            (Precision::Bf16, d) => return Err(TrainError::Other(format!("train.precision = \"bf16\" needs a CUDA device, got {d:?}"))),
+            (Precision::Bf16, _) => {
+                // Same code path as on CUDA (that is what the CPU tests check); slow on most CPUs.
+                tracing::warn!("train.precision = \"bf16\" on the CPU: meant for checks, fp32 is faster here");
+                Kind::BFloat16
+            }
         };
         let run_dir = opts.run_dir.clone();
         std::fs::create_dir_all(&run_dir).map_err(|e| TrainError::io(&run_dir, e))?;

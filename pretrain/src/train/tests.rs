@@ -166,3 +166,32 @@ fn training_from_the_feature_cache_matches_the_live_backbone() {
     let e = refused(sim, "sim");
     assert!(e.contains("--keys"), "{e}");
 }
+
+/// `train.precision = "bf16"` (the CUDA recipe, run on the CPU): the slot model computes in bf16 while every
+/// parameter, Adam moment and checkpoint tensor stays fp32; losses track the fp32 run (step 1, same weights
+/// and data: within 2 %, bf16 has 8 mantissa bits) and resume is exact.
+#[test]
+fn bf16_keeps_fp32_master_weights_tracks_fp32_and_resumes_exactly() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut bf = small_config();
+    bf.train.precision = config::Precision::Bf16;
+    let (fp_dir, bf_dir, split) = (tmp.path().join("fp32"), tmp.path().join("bf16"), tmp.path().join("split"));
+    Trainer::new(small_config(), opts(&fp_dir, false)).unwrap().run(4, |_| {}).unwrap();
+    let mut t = Trainer::new(bf.clone(), opts(&bf_dir, false)).unwrap();
+    let mut first = None;
+    t.run(4, |r| {
+        first.get_or_insert(r.loss);
+    })
+    .unwrap();
+    assert!(t.vs.variables().values().all(|v| v.kind() == tch::Kind::Float), "a master weight is not fp32");
+    assert!(t.opt.state_tensors().iter().all(|(_, v)| v.kind() == tch::Kind::Float), "optimizer state is not fp32");
+    let ck = checkpoint::load(&checkpoint::latest(&bf_dir).unwrap().unwrap()).unwrap();
+    assert!(ck.model.values().all(|v| v.kind() == tch::Kind::Float));
+    let fp_first = f64::from_bits(losses(&fp_dir)[0].1);
+    let bf_first = first.unwrap();
+    assert!(bf_first != fp_first && (bf_first - fp_first).abs() <= 0.02 * fp_first, "bf16 {bf_first} vs fp32 {fp_first}");
+    // 2 steps, stop, resume to 4: bit for bit.
+    Trainer::new(bf.clone(), opts(&split, false)).unwrap().run(2, |_| {}).unwrap();
+    Trainer::new(bf, opts(&split, true)).unwrap().run(4, |_| {}).unwrap();
+    assert_eq!(losses(&bf_dir), losses(&split));
+}
