@@ -17,7 +17,7 @@
 //! `shards::storage::Location` for the root (local path, file://, gs://, s3://, http(s)://) and
 //! `shards::reader::ShardReader` for selective reads of the key + image columns.
 
-use crate::backbone::error::{BackboneError, Result, TorchContext};
+use crate::error::{Error, Result, TorchContext};
 use crate::backbone::preprocess::{self, Crop};
 use crate::backbone::{Dinov2, Interpolation, Layer, st_io};
 use arrow::array::{Array, AsArray, LargeBinaryArray, RecordBatch};
@@ -56,12 +56,12 @@ impl CacheDtype {
 }
 
 impl std::str::FromStr for CacheDtype {
-    type Err = BackboneError;
+    type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
         match s {
             "f16" => Ok(Self::F16),
             "f32" => Ok(Self::F32),
-            _ => Err(BackboneError::Config(format!("unknown dtype `{s}` (expected f16 | f32)"))),
+            _ => Err(Error::Invalid(format!("unknown dtype `{s}` (expected f16 | f32)"))),
         }
     }
 }
@@ -159,7 +159,7 @@ struct Plan {
 /// (resumable).
 pub fn build(cfg: &FeatureConfig, model: &Dinov2, shards: &Location, out: &Path) -> Result<BuildSummary> {
     if cfg.batch == 0 || cfg.chunk_frames == 0 || cfg.resolution < model.patch_size() {
-        return Err(BackboneError::Config(format!("batch, chunk_frames must be ≥ 1 and resolution ≥ patch size: {cfg:?}")));
+        return Err(Error::Invalid(format!("batch, chunk_frames must be ≥ 1 and resolution ≥ patch size: {cfg:?}")));
     }
     let manifest = Manifest::read(shards, MANIFEST_FILE)?;
     let (gh, gw) = model.config().grid(cfg.resolution, cfg.resolution);
@@ -178,7 +178,7 @@ pub fn build(cfg: &FeatureConfig, model: &Dinov2, shards: &Location, out: &Path)
                     let reader = ShardReader::open(shards, &shard.path)?;
                     if reader.num_rows() as u64 != shard.frames {
                         let reason = format!("{} rows, but the manifest lists {} frames", reader.num_rows(), shard.frames);
-                        return Err(BackboneError::Cache { path: reader.url().into(), reason });
+                        return Err(Error::Cache { path: reader.url().into(), reason });
                     }
                     compute_shard(cfg, model, &reader, camera, &mut plans, out, &fingerprint, &mut summary)?;
                 }
@@ -197,7 +197,7 @@ pub fn build(cfg: &FeatureConfig, model: &Dinov2, shards: &Location, out: &Path)
         frames: summary.frames_total,
         chunks,
     };
-    let json = serde_json::to_vec_pretty(&m).map_err(|e| BackboneError::Config(e.to_string()))?;
+    let json = serde_json::to_vec_pretty(&m).map_err(|e| Error::Invalid(e.to_string()))?;
     st_io::write_atomic(&out.join(MANIFEST), &json)?;
     Ok(summary)
 }
@@ -240,7 +240,7 @@ fn plan(cfg: &FeatureConfig, out: &Path, dataset: &str, camera: &str, shard: &Sh
     let mut frames = 0;
     let n = shard.episode_frames.len();
     for (k, &len) in shard.episode_frames.iter().enumerate() {
-        let index = shard.episode_index(k).ok_or_else(|| BackboneError::Cache { path: shard.path.clone(), reason: format!("no episode_index for episode {k}") })?;
+        let index = shard.episode_index(k).ok_or_else(|| Error::Cache { path: shard.path.clone(), reason: format!("no episode_index for episode {k}") })?;
         episodes.push([index, len]);
         frames += len as usize;
         if frames >= cfg.chunk_frames || k + 1 == n {
@@ -286,8 +286,8 @@ fn compute_shard(
         let fetch = |rows: std::ops::Range<usize>| s.spawn(move || reader.read_rows(rows, &columns));
         let mut next = todo.first().map(|(_, rows)| fetch(rows.clone()));
         for (k, (i, rows)) in todo.iter().enumerate() {
-            let batch = next.take().ok_or_else(|| BackboneError::Cache { path: reader.url().into(), reason: "read not started".into() })?;
-            let batch = batch.join().map_err(|_| BackboneError::Cache { path: reader.url().into(), reason: "shard read thread panicked".into() })??;
+            let batch = next.take().ok_or_else(|| Error::Cache { path: reader.url().into(), reason: "read not started".into() })?;
+            let batch = batch.join().map_err(|_| Error::Cache { path: reader.url().into(), reason: "shard read thread panicked".into() })??;
             next = todo.get(k + 1).map(|(_, r)| fetch(r.clone()));
             let p = &plans[*i];
             let pending = compute_chunk(cfg, model, reader.url(), &column, &p.entry, rows.clone(), &batch, summary)?;
@@ -311,7 +311,7 @@ fn compute_chunk(
     batch: &RecordBatch,
     summary: &mut BuildSummary,
 ) -> Result<Pending> {
-    let bad = |reason: String| BackboneError::Cache { path: url.to_string(), reason };
+    let bad = |reason: String| Error::Cache { path: url.to_string(), reason };
     if batch.num_rows() != rows.len() {
         return Err(bad(format!("rows {}..{}: read {} rows, the manifest lists {}", rows.start, rows.end, batch.num_rows(), rows.len())));
     }
@@ -351,7 +351,7 @@ fn run_batch(cfg: &FeatureConfig, model: &Dinov2, url: &str, images: &LargeBinar
     let decoded: Vec<_> = range.clone().into_par_iter().map(|j| shards_image::decode_rgb(images.value(j))).collect();
     let mut inputs = Vec::with_capacity(decoded.len());
     for (j, d) in range.clone().zip(decoded) {
-        let px = d.map_err(|e| BackboneError::Cache { path: url.to_string(), reason: format!("episode {} frame {}: {e}", p.episode[j], p.frame[j]) })?;
+        let px = d.map_err(|e| Error::Cache { path: url.to_string(), reason: format!("episode {} frame {}: {e}", p.episode[j], p.frame[j]) })?;
         let x = preprocess::rgb8_to_tensor(&px.data, px.height as usize, px.width as usize)?;
         inputs.push(preprocess::resize_crop(&x, cfg.resolution, cfg.crop)?);
     }
@@ -425,10 +425,10 @@ pub struct FeatureCache {
 impl FeatureCache {
     pub fn open(root: &Path) -> Result<Self> {
         let mpath = root.join(MANIFEST);
-        let text = std::fs::read(&mpath).map_err(|e| BackboneError::io(&mpath, e))?;
-        let manifest: CacheManifest = serde_json::from_slice(&text).map_err(|e| BackboneError::format(&mpath, e.to_string()))?;
+        let text = std::fs::read(&mpath).map_err(|e| Error::io(&mpath, e))?;
+        let manifest: CacheManifest = serde_json::from_slice(&text).map_err(|e| Error::format(&mpath, e.to_string()))?;
         if manifest.format != FORMAT || manifest.format_version != FORMAT_VERSION {
-            return Err(BackboneError::format(&mpath, format!("format {} v{} is not {FORMAT} v{FORMAT_VERSION}", manifest.format, manifest.format_version)));
+            return Err(Error::format(&mpath, format!("format {} v{} is not {FORMAT} v{FORMAT_VERSION}", manifest.format, manifest.format_version)));
         }
         let mut index = HashMap::new();
         for (c, chunk) in manifest.chunks.iter().enumerate() {
@@ -453,12 +453,12 @@ impl FeatureCache {
     /// Features of `frames` (frame indices within the episode) of one episode.
     pub fn frames(&self, dataset: &str, camera: &str, episode: u64, frames: &[i64]) -> Result<CachedFrames> {
         let key = (dataset.to_string(), camera.to_string(), episode);
-        let &(chunk, start, len) = self.index.get(&key).ok_or_else(|| BackboneError::Cache {
+        let &(chunk, start, len) = self.index.get(&key).ok_or_else(|| Error::Cache {
             path: self.root.display().to_string(),
             reason: format!("no cached features for dataset `{dataset}` camera `{camera}` episode {episode}"),
         })?;
         if let Some(&f) = frames.iter().find(|&&f| f < 0 || f as usize >= len) {
-            return Err(BackboneError::Cache { path: self.root.display().to_string(), reason: format!("frame {f} out of range: episode {episode} has {len} frames") });
+            return Err(Error::Cache { path: self.root.display().to_string(), reason: format!("frame {f} out of range: episode {episode} has {len} frames") });
         }
         let mut cur = self.current.borrow_mut();
         if cur.as_ref().map(|c| c.index) != Some(chunk) {
@@ -468,7 +468,7 @@ impl FeatureCache {
             let keys = if self.manifest.config.keys { Some(loaded.take(&path, "keys")?) } else { None };
             *cur = Some(LoadedChunk { index: chunk, features: loaded.take(&path, "features")?, cls: loaded.take(&path, "cls")?, keys });
         }
-        let c = cur.as_ref().ok_or_else(|| BackboneError::Cache { path: self.root.display().to_string(), reason: "chunk not loaded".into() })?;
+        let c = cur.as_ref().ok_or_else(|| Error::Cache { path: self.root.display().to_string(), reason: "chunk not loaded".into() })?;
         let rows = Tensor::from_slice(&frames.iter().map(|f| start as i64 + f).collect::<Vec<_>>());
         let pick = |t: &Tensor| t.index_select(0, &rows).to_kind(Kind::Float);
         Ok(CachedFrames { features: pick(&c.features), cls: pick(&c.cls), keys: c.keys.as_ref().map(pick) })
@@ -479,13 +479,13 @@ impl FeatureCache {
 pub fn embed_files(model: &Dinov2, files: &[PathBuf], resolution: i64, crop: Crop, layer: Layer) -> Result<(Tensor, Tensor)> {
     let mut inputs = Vec::with_capacity(files.len());
     for f in files {
-        let bytes = std::fs::read(f).map_err(|e| BackboneError::io(f, e))?;
+        let bytes = std::fs::read(f).map_err(|e| Error::io(f, e))?;
         // The shard frames' decoder, so `embed` and the cache see the same pixels.
-        let px = shards_image::decode_rgb(&bytes).map_err(|e| BackboneError::format(f, e.to_string()))?;
+        let px = shards_image::decode_rgb(&bytes).map_err(|e| Error::format(f, e.to_string()))?;
         inputs.push(preprocess::resize_crop(&preprocess::rgb8_to_tensor(&px.data, px.height as usize, px.width as usize)?, resolution, crop)?);
     }
     if inputs.is_empty() {
-        return Err(BackboneError::Input("no images given".into()));
+        return Err(Error::Input("no images given".into()));
     }
     let x = preprocess::normalize_imagenet(&Tensor::f_cat(&inputs, 0).ctx(|| "stacking images".into())?);
     let out = model.forward(&x)?;

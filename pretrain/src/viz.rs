@@ -3,7 +3,7 @@
 //! over a clip. `<name>.png`: a grid, one row per clip, one column per frame (original | overlay);
 //! `<name>.gif`: the same rows animated over time.
 use crate::train::data::Clips;
-use crate::train::error::{Result, TrainError};
+use crate::error::{Error, Result};
 use image::{Frame, Rgb, RgbImage, RgbaImage};
 use std::path::Path;
 
@@ -46,9 +46,9 @@ fn render_row(clips: &Clips, labels: &[u16], c: usize, t: usize, img: &mut RgbIm
 
 /// Writes `<dir>/<name>.png` and `<dir>/<name>.gif` for the first `max_clips` clips. `labels` (B·T·H·W).
 pub fn write_pictures(dir: &Path, name: &str, clips: &Clips, labels: &[u16], max_clips: usize) -> Result<()> {
-    std::fs::create_dir_all(dir).map_err(|e| TrainError::io(dir, e))?;
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
     if labels.len() != clips.b * clips.t * clips.h * clips.w {
-        return Err(TrainError::Other(format!("viz: {} labels for a {}×{}×{}×{} batch", labels.len(), clips.b, clips.t, clips.h, clips.w)));
+        return Err(Error::Other(format!("viz: {} labels for a {}×{}×{}×{} batch", labels.len(), clips.b, clips.t, clips.h, clips.w)));
     }
     let n = clips.b.min(max_clips.max(1));
     let (cw, ch) = (2 * clips.w as u32 + 4, clips.h as u32 + 4);
@@ -60,14 +60,14 @@ pub fn write_pictures(dir: &Path, name: &str, clips: &Clips, labels: &[u16], max
     }
     let png = dir.join(format!("{name}.png"));
     let tmp = dir.join(format!(".{name}.png.tmp"));
-    grid.save_with_format(&tmp, image::ImageFormat::Png).map_err(|e| TrainError::Other(format!("{}: {e}", png.display())))?;
-    std::fs::rename(&tmp, &png).map_err(|e| TrainError::io(&png, e))?;
+    grid.save_with_format(&tmp, image::ImageFormat::Png).map_err(|e| Error::Other(format!("{}: {e}", png.display())))?;
+    std::fs::rename(&tmp, &png).map_err(|e| Error::io(&png, e))?;
 
     let gif = dir.join(format!("{name}.gif"));
     let tmp = dir.join(format!(".{name}.gif.tmp"));
-    let file = std::fs::File::create(&tmp).map_err(|e| TrainError::io(&tmp, e))?;
+    let file = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
     let mut enc = image::codecs::gif::GifEncoder::new(file);
-    enc.set_repeat(image::codecs::gif::Repeat::Infinite).map_err(|e| TrainError::Other(format!("{}: {e}", gif.display())))?;
+    enc.set_repeat(image::codecs::gif::Repeat::Infinite).map_err(|e| Error::Other(format!("{}: {e}", gif.display())))?;
     for t in 0..clips.t {
         let mut img = RgbImage::from_pixel(cw, ch * n as u32, Rgb([255, 255, 255]));
         for c in 0..n {
@@ -75,8 +75,8 @@ pub fn write_pictures(dir: &Path, name: &str, clips: &Clips, labels: &[u16], max
         }
         let rgba: RgbaImage = image::DynamicImage::ImageRgb8(img).to_rgba8();
         let frame = Frame::from_parts(rgba, 0, 0, image::Delay::from_numer_denom_ms(400, 1));
-        enc.encode_frame(frame).map_err(|e| TrainError::Other(format!("{}: {e}", gif.display())))?;
+        enc.encode_frame(frame).map_err(|e| Error::Other(format!("{}: {e}", gif.display())))?;
     }
     drop(enc);
-    std::fs::rename(&tmp, &gif).map_err(|e| TrainError::io(&gif, e))
+    std::fs::rename(&tmp, &gif).map_err(|e| Error::io(&gif, e))
 }

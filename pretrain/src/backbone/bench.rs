@@ -3,7 +3,7 @@
 
 use super::config::Dinov2Config;
 use super::dinov2::Dinov2;
-use super::error::{BackboneError, Result};
+use crate::error::{Error, Result};
 use std::time::Instant;
 use tch::{Device, Kind, Tensor};
 
@@ -44,7 +44,7 @@ pub fn macs_per_image(cfg: &Dinov2Config, resolution: i64) -> f64 {
 pub fn run(preset: &str, o: &BenchOptions, python: Option<&str>) -> Result<BenchResult> {
     let cfg = Dinov2Config::named(preset)?;
     if o.batch < 1 || o.iters < 1 {
-        return Err(BackboneError::Config("batch and iters must be ≥ 1".into()));
+        return Err(Error::Invalid("batch and iters must be ≥ 1".into()));
     }
     tch::set_num_threads(o.threads);
     let mut model = Dinov2::from_config_random(cfg.clone(), 0, o.device)?;
@@ -84,12 +84,12 @@ fn reference(python: &str, cfg: &Dinov2Config, o: &BenchOptions) -> Result<f64> 
         .arg(if o.bf16 { "1" } else { "0" })
         .env("OMP_NUM_THREADS", o.threads.to_string())
         .output()
-        .map_err(|e| BackboneError::Config(format!("running the PyTorch reference with `{python}`: {e}")))?;
+        .map_err(|e| Error::Invalid(format!("running the PyTorch reference with `{python}`: {e}")))?;
     let stdout = String::from_utf8_lossy(&out.stdout);
     if !out.status.success() {
-        return Err(BackboneError::Config(format!("PyTorch reference failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr))));
+        return Err(Error::Invalid(format!("PyTorch reference failed ({}): {}", out.status, String::from_utf8_lossy(&out.stderr))));
     }
-    stdout.trim().parse().map_err(|_| BackboneError::Config(format!("PyTorch reference printed `{}`", stdout.trim())))
+    stdout.trim().parse().map_err(|_| Error::Invalid(format!("PyTorch reference printed `{}`", stdout.trim())))
 }
 
 #[cfg(test)]

@@ -1,7 +1,7 @@
 //! DINOv2 architecture: presets (S/B/L/G, with/without registers), inference from checkpoint shapes,
 //! and HF `config.json` (model-spec.md §1.1).
 
-use super::error::{BackboneError, Result};
+use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 
@@ -21,13 +21,13 @@ pub enum Interpolation {
 }
 
 impl std::str::FromStr for Interpolation {
-    type Err = BackboneError;
+    type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
         match s {
             "official" => Ok(Self::Official),
             "antialias" | "timm" | "videosaur" => Ok(Self::Antialias),
             "bicubic" | "hf" => Ok(Self::Bicubic),
-            _ => Err(BackboneError::Config(format!(
+            _ => Err(Error::Invalid(format!(
                 "unknown interpolation `{s}` (expected official | antialias | bicubic)"
             ))),
         }
@@ -107,7 +107,7 @@ impl Dinov2Config {
             "vitb14" => Self::preset(768, 12, reg),
             "vitl14" => Self::preset(1024, 24, reg),
             "vitg14" => Self::preset(1536, 40, reg),
-            _ => return Err(BackboneError::Config(format!("unknown preset `{name}` (vits14, vitb14, vitl14, vitg14, +_reg)"))),
+            _ => return Err(Error::Invalid(format!("unknown preset `{name}` (vits14, vitb14, vitl14, vitg14, +_reg)"))),
         };
         if base == "vitg14" {
             cfg.ffn = Ffn::Swiglu;
@@ -131,7 +131,7 @@ impl Dinov2Config {
     }
 
     pub fn validate(&self) -> Result<()> {
-        let bad = |m: String| Err(BackboneError::Config(m));
+        let bad = |m: String| Err(Error::Invalid(m));
         if self.embed_dim <= 0 || self.depth <= 0 || self.num_heads <= 0 || self.patch_size <= 0 {
             return bad(format!("sizes must be positive: {self:?}"));
         }
@@ -150,16 +150,16 @@ impl Dinov2Config {
     /// Infers the architecture from canonical (official) parameter names and shapes.
     /// `num_heads` follows the DINOv2 convention D / 64 unless `hf` (config.json) says otherwise.
     pub fn infer(shapes: &BTreeMap<String, Vec<i64>>, hf: Option<&HfConfig>) -> Result<Self> {
-        let get = |k: &str| shapes.get(k).ok_or_else(|| BackboneError::Config(format!("no `{k}` in the weights")));
+        let get = |k: &str| shapes.get(k).ok_or_else(|| Error::Invalid(format!("no `{k}` in the weights")));
         let cls = get("cls_token")?;
-        let d = *cls.last().ok_or_else(|| BackboneError::Config("`cls_token` has no dims".into()))?;
+        let d = *cls.last().ok_or_else(|| Error::Invalid("`cls_token` has no dims".into()))?;
         let proj = get("patch_embed.proj.weight")?;
-        let patch = proj.get(2).copied().ok_or_else(|| BackboneError::Config(format!("`patch_embed.proj.weight` shape {proj:?} is not 4-D")))?;
+        let patch = proj.get(2).copied().ok_or_else(|| Error::Invalid(format!("`patch_embed.proj.weight` shape {proj:?} is not 4-D")))?;
         let pos = get("pos_embed")?;
         let n_pos = pos.get(1).copied().unwrap_or(0) - 1;
         let grid = (n_pos as f64).sqrt().round() as i64;
         if grid * grid != n_pos {
-            return Err(BackboneError::Config(format!("`pos_embed` {pos:?} is not 1 + a square grid")));
+            return Err(Error::Invalid(format!("`pos_embed` {pos:?} is not 1 + a square grid")));
         }
         let depth = shapes
             .keys()
@@ -169,7 +169,7 @@ impl Dinov2Config {
         let (ffn, mlp_hidden) = match (shapes.get("blocks.0.mlp.fc1.weight"), shapes.get("blocks.0.mlp.w3.weight")) {
             (Some(fc1), _) => (Ffn::Mlp, fc1[0]),
             (None, Some(w3)) => (Ffn::Swiglu, w3.get(1).copied().unwrap_or(0)),
-            (None, None) => return Err(BackboneError::Config("no `blocks.0.mlp.fc1` / `blocks.0.mlp.w3` in the weights".into())),
+            (None, None) => return Err(Error::Invalid("no `blocks.0.mlp.fc1` / `blocks.0.mlp.w3` in the weights".into())),
         };
         let registers = shapes.get("register_tokens").and_then(|s| s.get(1).copied()).unwrap_or(0);
         let mut cfg = Self {
@@ -221,12 +221,12 @@ impl HfConfig {
         if let Some(t) = &self.model_type
             && !t.starts_with("dinov2")
         {
-            return Err(BackboneError::Config(format!("config.json model_type `{t}` is not a DINOv2 model")));
+            return Err(Error::Invalid(format!("config.json model_type `{t}` is not a DINOv2 model")));
         }
         if let Some(act) = &self.hidden_act {
             let ok = matches!(act.as_str(), "gelu") || (cfg.ffn == Ffn::Swiglu);
             if !ok {
-                return Err(BackboneError::Config(format!("config.json hidden_act `{act}` is not supported (only exact `gelu`)")));
+                return Err(Error::Invalid(format!("config.json hidden_act `{act}` is not supported (only exact `gelu`)")));
             }
         }
         let mut mismatch = Vec::new();
@@ -248,7 +248,7 @@ impl HfConfig {
             mismatch.push(format!("use_swiglu_ffn: config.json {sw} vs weights {:?}", cfg.ffn));
         }
         if !mismatch.is_empty() {
-            return Err(BackboneError::Config(format!("config.json disagrees with the weights: {}", mismatch.join("; "))));
+            return Err(Error::Invalid(format!("config.json disagrees with the weights: {}", mismatch.join("; "))));
         }
         if let Some(h) = self.num_attention_heads {
             cfg.num_heads = h;

@@ -4,7 +4,7 @@
 //! Forward = official `forward_features` (model-spec.md §1.2) plus the last block's attention keys.
 
 use super::config::{Dinov2Config, Ffn, HfConfig, Interpolation};
-use super::error::{BackboneError, Result, TorchContext};
+use crate::error::{Error, Result, TorchContext};
 use super::{keys, load};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -22,12 +22,12 @@ pub enum Layer {
 }
 
 impl std::str::FromStr for Layer {
-    type Err = BackboneError;
+    type Err = Error;
     fn from_str(s: &str) -> Result<Self> {
         match s {
             "prenorm" => Ok(Self::Prenorm),
             "normed" => Ok(Self::Normed),
-            _ => Err(BackboneError::Config(format!("unknown layer `{s}` (expected prenorm | normed)"))),
+            _ => Err(Error::Invalid(format!("unknown layer `{s}` (expected prenorm | normed)"))),
         }
     }
 }
@@ -52,7 +52,7 @@ impl Dinov2Output {
     pub fn layer(&self, layer: Layer) -> Result<&Tensor> {
         match layer {
             Layer::Prenorm => Ok(&self.prenorm),
-            Layer::Normed => self.normed.as_ref().ok_or_else(|| BackboneError::Config("these weights have no final norm (`norm.*`): use the prenorm layer".into())),
+            Layer::Normed => self.normed.as_ref().ok_or_else(|| Error::Invalid("these weights have no final norm (`norm.*`): use the prenorm layer".into())),
         }
     }
 }
@@ -219,7 +219,7 @@ impl Dinov2 {
         let shapes: BTreeMap<String, Vec<i64>> = tensors.iter().map(|(k, t)| (k.clone(), t.size())).collect();
         let mut cfg = match &opts.config {
             Some(c) => c.clone(),
-            None => Dinov2Config::infer(&shapes, hf.as_ref()).map_err(|e| BackboneError::format(path, e.to_string()))?,
+            None => Dinov2Config::infer(&shapes, hf.as_ref()).map_err(|e| Error::format(path, e.to_string()))?,
         };
         if let Some(rule) = opts.interpolation {
             cfg.interpolation = rule;
@@ -247,7 +247,7 @@ impl Dinov2 {
             missing.sort();
             unexpected.sort();
             shapes.sort();
-            return Err(BackboneError::KeyMismatch { path: path.to_path_buf(), arch: describe(&self.cfg), missing, unexpected, shapes });
+            return Err(Error::KeyMismatch { path: path.to_path_buf(), arch: describe(&self.cfg), missing, unexpected, shapes });
         }
         tch::no_grad(|| -> Result<()> {
             for (name, mut var) in vars {
@@ -300,10 +300,10 @@ impl Dinov2 {
         let size = images.size();
         let p = self.cfg.patch_size;
         if size.len() != 4 || size[1] != 3 || size[2] < p || size[3] < p || size[0] == 0 {
-            return Err(BackboneError::Input(format!("expected images [N≥1, 3, H≥{p}, W≥{p}], got {size:?}")));
+            return Err(Error::Input(format!("expected images [N≥1, 3, H≥{p}, W≥{p}], got {size:?}")));
         }
         if !images.is_floating_point() {
-            return Err(BackboneError::Input(format!("expected normalized float images, got {:?}", images.kind())));
+            return Err(Error::Input(format!("expected normalized float images, got {:?}", images.kind())));
         }
         // tch's infallible ops panic on libtorch errors (e.g. CUDA out of memory); the shapes are checked
         // above, so what is left is an environment failure, reported as an error instead of a crash.
@@ -315,7 +315,7 @@ impl Dinov2 {
         });
         std::panic::catch_unwind(run).map_err(|e| {
             let msg = e.downcast_ref::<String>().cloned().or_else(|| e.downcast_ref::<&str>().map(|s| s.to_string())).unwrap_or_default();
-            BackboneError::Torch { context: format!("DINOv2 forward of {size:?}"), source: tch::TchError::Torch(msg) }
+            Error::Torch { context: format!("DINOv2 forward of {size:?}"), source: tch::TchError::Torch(msg) }
         })
     }
 

@@ -6,7 +6,7 @@
 //! that never reaches the hub anyway. Spotlight reads the cache that `hf download` / `huggingface_hub`
 //! fill; it never downloads, and a missing model is an error that says how to fetch it.
 
-use super::error::{BackboneError, Result};
+use crate::error::{Error, Result};
 use std::path::{Path, PathBuf};
 
 /// A parsed hub spec: `org/name` or `org/name@revision` (branch, tag or 40-hex commit).
@@ -68,7 +68,7 @@ pub fn resolve_in(cache: &Path, id: &HubId) -> Result<PathBuf> {
         }
     }
     let mode = if offline() { "HF_HUB_OFFLINE is set and it" } else { "it" };
-    Err(BackboneError::Hub(format!(
+    Err(Error::Hub(format!(
         "hub model `{}` (revision `{}`): {mode} is not in the local Hugging Face cache {} (looked for {}); \
          spotlight reads the cache but never downloads. Fetch it with `hf download {} --revision {}` \
          (or `python -c \"from huggingface_hub import snapshot_download; snapshot_download('{}')\"`) using the same \

@@ -2,7 +2,7 @@
 //! (= our module tree): official `.pth`, HF `Dinov2Model` / `Dinov2WithRegistersModel`, timm, and
 //! backbones embedded in videosaur / DINOSAUR checkpoints (model-spec.md §1.4, §3.6).
 
-use super::error::{BackboneError, Result, TorchContext};
+use crate::error::{Error, Result, TorchContext};
 use std::collections::BTreeMap;
 use std::path::Path;
 use tch::Tensor;
@@ -74,13 +74,13 @@ pub fn canonicalize(path: &Path, tensors: Vec<(String, Tensor)>) -> Result<BTree
             }
         };
         if out.insert(renamed.clone(), t).is_some() {
-            return Err(BackboneError::format(path, format!("two keys map to `{renamed}` (last one: `{raw}`)")));
+            return Err(Error::format(path, format!("two keys map to `{renamed}` (last one: `{raw}`)")));
         }
     }
     for ((block, field), parts) in qkv {
         let key = format!("{block}.attn.qkv.{field}");
         let [Some(q), Some(k), Some(v)] = parts else {
-            return Err(BackboneError::format(path, format!("`{key}`: HF query/key/value are not all present")));
+            return Err(Error::format(path, format!("`{key}`: HF query/key/value are not all present")));
         };
         let fused = Tensor::f_cat(&[q, k, v], 0).ctx(|| format!("{}: fusing {key}", path.display()))?;
         out.insert(key, fused);

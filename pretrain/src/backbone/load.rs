@@ -3,7 +3,7 @@
 //! out like `save_pretrained`, or a hub id found in the local HF cache.
 
 use super::config::HfConfig;
-use super::error::{BackboneError, Result};
+use crate::error::{Error, Result};
 use super::hub::{self, HubId};
 use std::path::{Path, PathBuf};
 use tch::Tensor;
@@ -32,7 +32,7 @@ pub fn resolve(spec: &str) -> Result<WeightFiles> {
     }
     match HubId::parse(spec) {
         Some(id) => from_dir(&hub::resolve(&id)?),
-        None => Err(BackboneError::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or directory (and not a hub id `org/name`)"))),
+        None => Err(Error::io(path, std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or directory (and not a hub id `org/name`)"))),
     }
 }
 
@@ -40,12 +40,12 @@ fn from_dir(dir: &Path) -> Result<WeightFiles> {
     let config = Some(dir.join("config.json")).filter(|c| c.is_file());
     let index = dir.join("model.safetensors.index.json");
     if index.is_file() {
-        let text = std::fs::read_to_string(&index).map_err(|e| BackboneError::io(&index, e))?;
+        let text = std::fs::read_to_string(&index).map_err(|e| Error::io(&index, e))?;
         #[derive(serde::Deserialize)]
         struct Index {
             weight_map: std::collections::BTreeMap<String, String>,
         }
-        let idx: Index = serde_json::from_str(&text).map_err(|e| BackboneError::format(&index, e.to_string()))?;
+        let idx: Index = serde_json::from_str(&text).map_err(|e| Error::format(&index, e.to_string()))?;
         let mut files: Vec<PathBuf> = idx.weight_map.into_values().map(|f| dir.join(f)).collect();
         files.sort();
         files.dedup();
@@ -53,13 +53,13 @@ fn from_dir(dir: &Path) -> Result<WeightFiles> {
     }
     match DIR_FILES.iter().map(|f| dir.join(f)).find(|p| p.is_file()) {
         Some(f) => Ok(WeightFiles { files: vec![f], config }),
-        None => Err(BackboneError::format(dir, format!("directory holds none of {DIR_FILES:?} or model.safetensors.index.json"))),
+        None => Err(Error::format(dir, format!("directory holds none of {DIR_FILES:?} or model.safetensors.index.json"))),
     }
 }
 
 pub fn read_hf_config(path: &Path) -> Result<HfConfig> {
-    let text = std::fs::read_to_string(path).map_err(|e| BackboneError::io(path, e))?;
-    serde_json::from_str(&text).map_err(|e| BackboneError::format(path, format!("config.json: {e}")))
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    serde_json::from_str(&text).map_err(|e| Error::format(path, format!("config.json: {e}")))
 }
 
 /// Reads every tensor of one file onto the CPU, in its stored dtype.
@@ -67,10 +67,10 @@ pub fn read_tensors(path: &Path) -> Result<Vec<(String, Tensor)>> {
     let mut head = [0u8; 9];
     {
         use std::io::Read;
-        let mut f = std::fs::File::open(path).map_err(|e| BackboneError::io(path, e))?;
-        let n = f.read(&mut head).map_err(|e| BackboneError::io(path, e))?;
+        let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let n = f.read(&mut head).map_err(|e| Error::io(path, e))?;
         if n < head.len() {
-            return Err(BackboneError::format(path, format!("only {n} bytes: not a weight file")));
+            return Err(Error::format(path, format!("only {n} bytes: not a weight file")));
         }
     }
     // safetensors first: its 8-byte little-endian header length may well start with 0x80 (any length ≡ 128 mod 256).
@@ -79,14 +79,14 @@ pub fn read_tensors(path: &Path) -> Result<Vec<(String, Tensor)>> {
     } else if head.starts_with(b"PK\x03\x04") {
         read_torch_zip(path)
     } else if head[0] == 0x80 {
-        Err(BackboneError::format(
+        Err(Error::format(
             path,
             "legacy (pre-1.6, non-zip) torch pickle; convert once with \
              `python -c \"import torch,sys; torch.save(torch.load(sys.argv[1], map_location='cpu'), sys.argv[2])\" IN OUT.pth` \
              (recent torch writes the zip format) or save it as safetensors",
         ))
     } else {
-        Err(BackboneError::format(path, format!("neither safetensors nor a torch zip archive (first bytes {head:02x?})")))
+        Err(Error::format(path, format!("neither safetensors nor a torch zip archive (first bytes {head:02x?})")))
     }
 }
 
@@ -97,7 +97,7 @@ fn read_torch_zip(path: &Path) -> Result<Vec<(String, Tensor)>> {
         // libtorch appends a C++ stack trace; its first line is the reason.
         let e = e.to_string();
         let e = e.lines().next().unwrap_or_default();
-        BackboneError::format(
+        Error::format(
             path,
             format!(
                 "libtorch could not read this torch zip archive as a flat {{name: tensor}} dict ({e}); \

@@ -7,13 +7,12 @@
 //! let model = Dinov2::load("facebook/dinov2-base", tch::Device::Cpu, tch::Kind::Float)?;
 //! let x = preprocess::normalize_imagenet(&tch::Tensor::rand([1, 3, 224, 224], tch::kind::FLOAT_CPU));
 //! let out = model.forward(&x)?; // out.prenorm: [1, 256, 768]
-//! # Ok::<(), spotlight_pretrain::backbone::BackboneError>(())
+//! # Ok::<(), spotlight_pretrain::backbone::Error>(())
 //! ```
 
 pub mod bench;
 pub mod config;
 pub mod dinov2;
-pub mod error;
 pub mod hub;
 pub mod keys;
 pub mod load;
@@ -22,4 +21,4 @@ pub mod st_io;
 
 pub use config::{Dinov2Config, Ffn, HfConfig, Interpolation};
 pub use dinov2::{Dinov2, Dinov2Output, Layer, LoadOptions};
-pub use error::{BackboneError, Result};
+pub use crate::error::{Error, Result};

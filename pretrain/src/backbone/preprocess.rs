@@ -1,6 +1,6 @@
 //! Image preprocessing of model-spec.md §1.5: RGB u8 → [0,1] → resize/crop → ImageNet normalization.
 
-use super::error::{BackboneError, Result, TorchContext};
+use crate::error::{Error, Result, TorchContext};
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
 
@@ -32,7 +32,7 @@ pub enum Crop {
 /// `[H, W, 3]` RGB u8 pixels → `[1, 3, H, W]` float in [0,1].
 pub fn rgb8_to_tensor(pixels: &[u8], height: usize, width: usize) -> Result<Tensor> {
     if pixels.len() != height * width * 3 || height == 0 || width == 0 {
-        return Err(BackboneError::Input(format!("{} bytes is not a {height}×{width} RGB image", pixels.len())));
+        return Err(Error::Input(format!("{} bytes is not a {height}×{width} RGB image", pixels.len())));
     }
     let t = Tensor::from_slice(pixels).view([height as i64, width as i64, 3]);
     Ok(t.permute([2, 0, 1]).unsqueeze(0).to_kind(Kind::Float) / 255.0)
@@ -42,7 +42,7 @@ pub fn rgb8_to_tensor(pixels: &[u8], height: usize, width: usize) -> Result<Tens
 pub fn resize_crop(x: &Tensor, size: i64, crop: Crop) -> Result<Tensor> {
     let s = x.size();
     if s.len() != 4 || size <= 0 {
-        return Err(BackboneError::Input(format!("resize_crop: images {s:?} to size {size}")));
+        return Err(Error::Input(format!("resize_crop: images {s:?} to size {size}")));
     }
     let (h, w) = (s[2], s[3]);
     let scaled = |short: i64| -> (i64, i64) {
@@ -65,7 +65,7 @@ pub fn resize_crop(x: &Tensor, size: i64, crop: Crop) -> Result<Tensor> {
 
 /// Decodes a JPEG/PNG (any format the `image` crate reads) to RGB u8 `(pixels, height, width)`.
 pub fn decode_rgb8(bytes: &[u8]) -> Result<(Vec<u8>, usize, usize)> {
-    let img = image::load_from_memory(bytes).map_err(|e| BackboneError::Input(format!("image decode: {e}")))?.to_rgb8();
+    let img = image::load_from_memory(bytes).map_err(|e| Error::Input(format!("image decode: {e}")))?.to_rgb8();
     let (w, h) = img.dimensions();
     Ok((img.into_raw(), h as usize, w as usize))
 }

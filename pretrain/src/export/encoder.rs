@@ -1,7 +1,7 @@
 //! [`Encoder`]: frozen backbone + slot model built from [`Parts`], pixels → slots and masks.
 use super::format::*;
 use super::parts::Parts;
-use super::{ExportError, Result, TorchContext};
+use crate::error::{Error, Result, TorchContext};
 use crate::backbone::{Dinov2, LoadOptions};
 use crate::model::SlotModel;
 use crate::model::color_patches::ColorPatches;
@@ -43,14 +43,14 @@ impl Encoder {
 
     pub fn build(parts: Parts, device: Device) -> Result<Self> {
         let Parts { spec, mut tensors, training, source } = parts;
-        let (cfg, io) = spec.to_trainer().map_err(|r| ExportError::format(&source, r))?;
+        let (cfg, io) = spec.to_trainer().map_err(|r| Error::format(&source, r))?;
         let backbone = build_backbone(&spec.backbone, &mut tensors, &source, device)?;
         let mut vs = nn::VarStore::new(device);
         let model = SlotModel::new(&vs.root(), &cfg, io);
         copy_strict(&vs.variables(), &mut tensors, "", &source)?;
         if let Some(extra) = tensors.keys().next() {
             let names: Vec<&String> = tensors.keys().take(20).collect();
-            return Err(ExportError::format(&source, format!("unexpected tensors ({}), first {extra}: {names:?}", tensors.len())));
+            return Err(Error::format(&source, format!("unexpected tensors ({}), first {extra}: {names:?}", tensors.len())));
         }
         vs.freeze();
         Ok(Self { spec, model, _vs: vs, backbone, device, training })
@@ -70,11 +70,11 @@ impl Encoder {
         let s = frames.size();
         let [h, w] = self.spec.input.resolution;
         if s.len() != 5 || s[2] != 3 || s[3] != h || s[4] != w {
-            return Err(ExportError::Input(format!("frames {s:?}, expected (B, T, 3, {h}, {w})")));
+            return Err(Error::Input(format!("frames {s:?}, expected (B, T, 3, {h}, {w})")));
         }
         let n = noise.size();
         if n.len() != 3 || n[0] != s[0] || n[2] != self.spec.slots.dim {
-            return Err(ExportError::Input(format!("noise {n:?}, expected ({}, K, {})", s[0], self.spec.slots.dim)));
+            return Err(Error::Input(format!("noise {n:?}, expected ({}, K, {})", s[0], self.spec.slots.dim)));
         }
         let (b, t) = (s[0], s[1]);
         let out = tch::no_grad(|| -> Result<_> {
@@ -100,7 +100,7 @@ impl Encoder {
     pub fn encode_batched(&self, frames: &Tensor, noise: &Tensor, batch: i64) -> Result<Encoded> {
         let (b, step) = (frames.size().first().copied().unwrap_or(0), batch.max(1));
         if b == 0 {
-            return Err(ExportError::Input(format!("no clips to encode (frames {:?})", frames.size())));
+            return Err(Error::Input(format!("no clips to encode (frames {:?})", frames.size())));
         }
         let mut parts = Vec::new();
         for start in (0..b).step_by(step as usize) {
@@ -127,7 +127,7 @@ fn copy_strict(vars: &std::collections::HashMap<String, Tensor>, tensors: &mut B
         })
         .collect();
     if !missing.is_empty() || !shapes.is_empty() {
-        return Err(ExportError::format(source, format!("weights do not match the config: missing {missing:?}; shape mismatch {shapes:?}")));
+        return Err(Error::format(source, format!("weights do not match the config: missing {missing:?}; shape mismatch {shapes:?}")));
     }
     tch::no_grad(|| {
         for k in names {
@@ -148,16 +148,16 @@ fn build_backbone(spec: &BackboneSpec, tensors: &mut BTreeMap<String, Tensor>, s
             let (proj, phase) = c.tensors();
             for (name, t) in [("proj", proj), ("phase", phase)] {
                 let key = format!("{BACKBONE_PREFIX}{name}");
-                let stored = tensors.remove(&key).ok_or_else(|| ExportError::format(source, format!("missing {key}")))?;
+                let stored = tensors.remove(&key).ok_or_else(|| Error::format(source, format!("missing {key}")))?;
                 if stored.size() != t.size() || !stored.to_device(device).to_kind(Kind::Float).equal(t) {
-                    return Err(ExportError::format(source, format!("{key} differs from the map drawn from color_sigma/color_seed")));
+                    return Err(Error::format(source, format!("{key} differs from the map drawn from color_sigma/color_seed")));
                 }
             }
             Ok(Frozen::Color(c))
         }
         BackboneKind::Dinov2 => {
             if !spec.layerscale {
-                return Err(ExportError::format(source, "backbone.layerscale = false (DINO v1) is not supported by the tch backbone"));
+                return Err(Error::format(source, "backbone.layerscale = false (DINO v1) is not supported by the tch backbone"));
             }
             let mlp_hidden = tensors.get(&format!("{BACKBONE_PREFIX}blocks.0.mlp.fc1.weight")).map_or(4 * spec.embed_dim, |t| t.size()[0]);
             let cfg = super::parts::dinov2_config(spec, mlp_hidden);

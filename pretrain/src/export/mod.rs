@@ -20,43 +20,4 @@ pub use format::{ExportDoc, ExportModel, FORMAT, FORMAT_VERSION};
 pub use parts::Parts;
 pub use write::{ExportSummary, export_run};
 
-use std::path::PathBuf;
-
-#[derive(Debug, thiserror::Error)]
-pub enum ExportError {
-    #[error("{path}: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
-    /// A file that is not a valid export / checkpoint: wrong version, bad JSON, checksum or key mismatch.
-    #[error("{path}: {reason}")]
-    Format { path: PathBuf, reason: String },
-    #[error(transparent)]
-    Train(#[from] crate::train::TrainError),
-    #[error(transparent)]
-    Backbone(#[from] crate::backbone::BackboneError),
-    #[error("libtorch: {context}: {source}")]
-    Torch {
-        context: String,
-        #[source]
-        source: tch::TchError,
-    },
-    /// Bad user input (image files, flags).
-    #[error("{0}")]
-    Input(String),
-}
-
-pub type Result<T, E = ExportError> = std::result::Result<T, E>;
-
-impl ExportError {
-    pub(crate) fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
-        Self::Io { path: path.into(), source }
-    }
-    pub(crate) fn format(path: impl Into<PathBuf>, reason: impl Into<String>) -> Self {
-        Self::Format { path: path.into(), reason: reason.into() }
-    }
-}
-
-crate::torch_context!(ExportError);
+pub use crate::error::{Error, Result};

@@ -1,6 +1,6 @@
 //! [`Parts`]: the architecture spec and every tensor of an encoder, read from a training run or an export.
 use super::format::*;
-use super::{ExportError, Result};
+use super::{Error, Result};
 use crate::backbone::{Dinov2, Layer, st_io};
 use crate::train::backbone::{Backbone, BackboneKind as TrainBackbone};
 use crate::train::{PretrainConfig, checkpoint};
@@ -28,11 +28,11 @@ pub fn is_export(path: &Path) -> bool {
 }
 
 pub fn sha256_file(path: &Path) -> Result<String> {
-    let mut f = std::fs::File::open(path).map_err(|e| ExportError::io(path, e))?;
+    let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
     let mut h = Sha256::new();
     let mut buf = vec![0u8; 1 << 22];
     loop {
-        let n = f.read(&mut buf).map_err(|e| ExportError::io(path, e))?;
+        let n = f.read(&mut buf).map_err(|e| Error::io(path, e))?;
         if n == 0 {
             break;
         }
@@ -52,19 +52,19 @@ impl Parts {
         let doc = read_doc(dir)?;
         for (name, info) in &doc.files {
             let path = dir.join(name);
-            let len = std::fs::metadata(&path).map_err(|e| ExportError::io(&path, e))?.len();
+            let len = std::fs::metadata(&path).map_err(|e| Error::io(&path, e))?.len();
             if len != info.bytes {
-                return Err(ExportError::format(&path, format!("{len} bytes, config.json says {} (truncated or replaced)", info.bytes)));
+                return Err(Error::format(&path, format!("{len} bytes, config.json says {} (truncated or replaced)", info.bytes)));
             }
             if sha256_file(&path)? != info.sha256 {
-                return Err(ExportError::format(&path, "sha256 mismatch with config.json (file corrupted or replaced)"));
+                return Err(Error::format(&path, "sha256 mismatch with config.json (file corrupted or replaced)"));
             }
         }
         let path = dir.join(WEIGHTS_FILE);
         let loaded = st_io::read(&path)?;
         if let Some(v) = loaded.metadata.get("format_version") {
             if v != &FORMAT_VERSION.to_string() {
-                return Err(ExportError::format(&path, format!("header format_version {v} != {FORMAT_VERSION}")));
+                return Err(Error::format(&path, format!("header format_version {v} != {FORMAT_VERSION}")));
             }
         }
         Ok(Self { spec: doc.model, tensors: loaded.tensors.into_iter().collect(), training: doc.training, source: dir.to_path_buf() })
@@ -75,7 +75,7 @@ impl Parts {
         let dir = checkpoint::resolve(path)?;
         let ck = checkpoint::load(&dir)?;
         let cfg: PretrainConfig = serde_json::from_value(ck.state["config"].clone())
-            .map_err(|e| ExportError::format(dir.join(checkpoint::STATE_FILE), format!("config: {e}")))?;
+            .map_err(|e| Error::format(dir.join(checkpoint::STATE_FILE), format!("config: {e}")))?;
         let mut tensors = ck.model;
         let (res_h, res_w) = crate::train::frame_size(&cfg);
         let (backbone, input, io) = match cfg.backbone.kind {
@@ -83,7 +83,7 @@ impl Parts {
                 let bb = Backbone::new(&cfg.backbone, Device::Cpu)?;
                 let (io, _) = crate::train::io_dims(&cfg, &bb)?;
                 let Backbone::ColorPatches(c) = &bb else {
-                    return Err(ExportError::format(&dir, "backbone.kind = color_patches built another backbone"));
+                    return Err(Error::format(&dir, "backbone.kind = color_patches built another backbone"));
                 };
                 let (proj, phase) = c.tensors();
                 tensors.insert(format!("{BACKBONE_PREFIX}proj"), proj.shallow_clone());
@@ -115,13 +115,13 @@ impl Parts {
                 };
                 // The exported encoder reconstructs pre-norm tokens (it drops the final norm).
                 if bb_cfg.layer != Layer::Prenorm {
-                    return Err(ExportError::format(&dir, "backbone.layer = \"normed\": export supports prenorm-trained runs only"));
+                    return Err(Error::format(&dir, "backbone.layer = \"normed\": export supports prenorm-trained runs only"));
                 }
                 // Same weights and interpolation rule as in training (backbone.weights / backbone.interpolation).
                 let bb = Backbone::new(&bb_cfg, Device::Cpu)?;
                 let (io, _) = crate::train::io_dims(&cfg, &bb)?;
                 let Backbone::Dinov2 { model, .. } = &bb else {
-                    return Err(ExportError::format(&dir, "backbone.kind = dinov2 built another backbone"));
+                    return Err(Error::format(&dir, "backbone.kind = dinov2 built another backbone"));
                 };
                 let spec = dinov2_spec(model);
                 tensors.extend(dinov2_tensors(model));
@@ -148,7 +148,7 @@ impl Parts {
 impl Parts {
     /// Random weights for `spec` (the trainer's initialisation, seeded): tests, benchmarks, smoke runs.
     pub fn random(spec: ExportModel, seed: i64) -> Result<Self> {
-        let (cfg, io) = spec.to_trainer().map_err(ExportError::Input)?;
+        let (cfg, io) = spec.to_trainer().map_err(Error::Input)?;
         tch::manual_seed(seed);
         let vs = tch::nn::VarStore::new(Device::Cpu);
         let _model = crate::model::SlotModel::new(&vs.root(), &cfg, io);
@@ -191,17 +191,17 @@ pub(crate) fn dinov2_config(spec: &BackboneSpec, mlp_hidden: i64) -> crate::back
 /// `config.json` → [`ExportDoc`], refusing other formats and versions before parsing the rest.
 pub fn read_doc(dir: &Path) -> Result<ExportDoc> {
     let path = dir.join(CONFIG_FILE);
-    let bytes = std::fs::read(&path).map_err(|e| ExportError::io(&path, e))?;
-    let value: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| ExportError::format(&path, format!("not valid JSON: {e}")))?;
+    let bytes = std::fs::read(&path).map_err(|e| Error::io(&path, e))?;
+    let value: serde_json::Value = serde_json::from_slice(&bytes).map_err(|e| Error::format(&path, format!("not valid JSON: {e}")))?;
     let format = value.get("format").and_then(|v| v.as_str());
     if format != Some(FORMAT) {
-        return Err(ExportError::format(&path, format!("format is {format:?}, expected \"{FORMAT}\"")));
+        return Err(Error::format(&path, format!("format is {format:?}, expected \"{FORMAT}\"")));
     }
     let version = value.get("format_version").and_then(|v| v.as_u64());
     if version != Some(FORMAT_VERSION as u64) {
-        return Err(ExportError::format(&path, format!("unknown format_version {version:?}; this spotlight reads version {FORMAT_VERSION}")));
+        return Err(Error::format(&path, format!("unknown format_version {version:?}; this spotlight reads version {FORMAT_VERSION}")));
     }
-    serde_json::from_value(value).map_err(|e| ExportError::format(&path, e.to_string()))
+    serde_json::from_value(value).map_err(|e| Error::format(&path, e.to_string()))
 }
 
 pub(crate) fn dinov2_spec(model: &Dinov2) -> BackboneSpec {
@@ -270,7 +270,7 @@ fn last_metrics(run_dir: &Path, step: u64) -> serde_json::Value {
 /// loaded parameters, as in every chunk's fingerprint).
 fn cache_backbone(cfg: &PretrainConfig, dir: &Path) -> Result<crate::train::backbone::BackboneConfig> {
     let root = cfg.backbone.cache.clone().unwrap_or_default();
-    let cache = crate::features::FeatureCache::open(Path::new(&root)).map_err(|e| ExportError::format(dir, format!("backbone.cache `{root}`: {e}")))?;
+    let cache = crate::features::FeatureCache::open(Path::new(&root)).map_err(|e| Error::format(dir, format!("backbone.cache `{root}`: {e}")))?;
     let m = cache.manifest();
     let bb = crate::train::backbone::BackboneConfig {
         kind: TrainBackbone::Dinov2,
@@ -280,14 +280,14 @@ fn cache_backbone(cfg: &PretrainConfig, dir: &Path) -> Result<crate::train::back
         ..Default::default()
     };
     let model = crate::backbone::Dinov2::load_with(&m.config.backbone, &crate::backbone::LoadOptions { interpolation: Some(m.interpolation), ..Default::default() })
-        .map_err(|e| ExportError::format(dir, format!("the cache's backbone `{}`: {e}", m.config.backbone)))?;
-    let sha = crate::features::weights_sha256(&model).map_err(|e| ExportError::format(dir, e.to_string()))?;
+        .map_err(|e| Error::format(dir, format!("the cache's backbone `{}`: {e}", m.config.backbone)))?;
+    let sha = crate::features::weights_sha256(&model).map_err(|e| Error::format(dir, e.to_string()))?;
     if let Some(chunk) = m.chunks.first() {
-        let meta = crate::backbone::st_io::read_metadata(&Path::new(&root).join(&chunk.path)).map_err(|e| ExportError::format(dir, e.to_string()))?;
+        let meta = crate::backbone::st_io::read_metadata(&Path::new(&root).join(&chunk.path)).map_err(|e| Error::format(dir, e.to_string()))?;
         let fp: serde_json::Value = meta.get("fingerprint").and_then(|f| serde_json::from_str(f).ok()).unwrap_or_default();
         // The hash covers the dtype as loaded: comparable only for caches computed in fp32.
         if fp["precision"] == "Float" && fp["weights_sha256"] != sha.as_str() {
-            return Err(ExportError::format(dir, format!("`{}` is not the model the cache `{root}` was computed with (weights sha256 {sha} ≠ the cache's {})", m.config.backbone, fp["weights_sha256"])));
+            return Err(Error::format(dir, format!("`{}` is not the model the cache `{root}` was computed with (weights sha256 {sha} ≠ the cache's {})", m.config.backbone, fp["weights_sha256"])));
         }
     }
     Ok(bb)

@@ -2,7 +2,7 @@
 use super::encoder::Encoder;
 use super::format::*;
 use super::parts::{Parts, sha256_file};
-use super::{ExportError, Result};
+use super::{Error, Result};
 use crate::backbone::st_io;
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -41,21 +41,21 @@ pub fn export_run(run: &Path, out: &Path, overwrite: bool) -> Result<ExportSumma
 /// to `out`, then renames it into place: a visible export is always complete.
 pub fn write_export(parts: &Parts, out: &Path, overwrite: bool) -> Result<ExportSummary> {
     if out.exists() && !overwrite {
-        return Err(ExportError::Input(format!("{}: already exists (pass --overwrite to replace it)", out.display())));
+        return Err(Error::Input(format!("{}: already exists (pass --overwrite to replace it)", out.display())));
     }
-    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).ok_or_else(|| ExportError::Input(format!("{}: not a directory name", out.display())))?;
+    let name = out.file_name().map(|n| n.to_string_lossy().into_owned()).ok_or_else(|| Error::Input(format!("{}: not a directory name", out.display())))?;
     let parent = out.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    std::fs::create_dir_all(parent).map_err(|e| ExportError::io(parent, e))?;
+    std::fs::create_dir_all(parent).map_err(|e| Error::io(parent, e))?;
     let tmp = parent.join(format!(".{name}.tmp-{}", std::process::id()));
     if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(|e| ExportError::io(&tmp, e))?;
+        std::fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
     }
-    std::fs::create_dir(&tmp).map_err(|e| ExportError::io(&tmp, e))?;
+    std::fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
     let result = write_into(parts, &tmp).and_then(|summary| {
         if out.exists() {
-            std::fs::remove_dir_all(out).map_err(|e| ExportError::io(out, e))?;
+            std::fs::remove_dir_all(out).map_err(|e| Error::io(out, e))?;
         }
-        std::fs::rename(&tmp, out).map_err(|e| ExportError::io(out, e))?;
+        std::fs::rename(&tmp, out).map_err(|e| Error::io(out, e))?;
         Ok(ExportSummary { dir: out.to_path_buf(), ..summary })
     });
     if result.is_err() {
@@ -69,7 +69,7 @@ fn write_into(parts: &Parts, dir: &Path) -> Result<ExportSummary> {
     let named: Vec<(&str, &tch::Tensor)> = parts.tensors.iter().map(|(k, v)| (k.as_str(), v)).collect();
     let meta = HashMap::from([("format".to_string(), FORMAT.to_string()), ("format_version".to_string(), FORMAT_VERSION.to_string())]);
     st_io::write(&weights, &named, meta)?;
-    let bytes = std::fs::metadata(&weights).map_err(|e| ExportError::io(&weights, e))?.len();
+    let bytes = std::fs::metadata(&weights).map_err(|e| Error::io(&weights, e))?.len();
     let sha256 = sha256_file(&weights)?;
     let doc = ExportDoc {
         format: FORMAT.into(),
@@ -79,7 +79,7 @@ fn write_into(parts: &Parts, dir: &Path) -> Result<ExportSummary> {
         training: parts.training.clone(),
     };
     let config = dir.join(CONFIG_FILE);
-    let mut text = serde_json::to_string_pretty(&doc).map_err(|e| ExportError::format(&config, e.to_string()))?;
+    let mut text = serde_json::to_string_pretty(&doc).map_err(|e| Error::format(&config, e.to_string()))?;
     text.push('\n');
     st_io::write_atomic(&config, text.as_bytes())?;
     st_io::write_atomic(&dir.join(CARD_FILE), model_card(&doc).as_bytes())?;

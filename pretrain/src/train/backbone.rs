@@ -1,7 +1,7 @@
 //! The frozen feature extractor in front of the slot model, chosen by `[backbone]`.
 use super::config::{DataSource, PretrainConfig};
 use super::data::Clips;
-use super::error::{Result, TrainError};
+use crate::error::{Error, Result};
 use crate::backbone::{Dinov2, Interpolation, Layer, LoadOptions, preprocess};
 use crate::features::FeatureCache;
 use crate::model::color_patches::ColorPatches;
@@ -108,9 +108,9 @@ impl Backbone {
     /// The feature cache of a run, checked against what the loader and the losses will ask of it.
     fn open_cache(run: &PretrainConfig) -> Result<Self> {
         let root = run.backbone.cache.as_deref().filter(|c| !c.is_empty()).ok_or_else(|| {
-            TrainError::Other("backbone.kind = \"feature_cache\" needs backbone.cache (a `spotlight features --out` directory)".into())
+            Error::Other("backbone.kind = \"feature_cache\" needs backbone.cache (a `spotlight features --out` directory)".into())
         })?;
-        let bad = |reason: String| TrainError::Config { path: format!("backbone.cache `{root}`").into(), reason };
+        let bad = |reason: String| Error::Config { path: format!("backbone.cache `{root}`").into(), reason };
         let cache = FeatureCache::open(std::path::Path::new(root)).map_err(|e| bad(e.to_string()))?;
         let m = cache.manifest();
         let l = &run.data.loader;
@@ -136,19 +136,19 @@ impl Backbone {
         match cfg.kind {
             BackboneKind::ColorPatches => {
                 if cfg.patch <= 0 || cfg.dim <= 0 {
-                    return Err(TrainError::Other(format!("backbone: patch {} and dim {} must be positive", cfg.patch, cfg.dim)));
+                    return Err(Error::Other(format!("backbone: patch {} and dim {} must be positive", cfg.patch, cfg.dim)));
                 }
                 Ok(Backbone::ColorPatches(ColorPatches::new(cfg.patch, cfg.dim, cfg.sigma, cfg.seed, cfg.chroma, device)))
             }
-            BackboneKind::FeatureCache => Err(TrainError::Other("backbone.kind = \"feature_cache\" is opened per run (`Backbone::for_run`)".into())),
+            BackboneKind::FeatureCache => Err(Error::Other("backbone.kind = \"feature_cache\" is opened per run (`Backbone::for_run`)".into())),
             BackboneKind::Dinov2 => {
                 let spec = cfg.weights.as_deref().filter(|w| !w.is_empty()).ok_or_else(|| {
-                    TrainError::Other("backbone.kind = \"dinov2\" needs backbone.weights (a checkpoint path or HF hub id)".into())
+                    Error::Other("backbone.kind = \"dinov2\" needs backbone.weights (a checkpoint path or HF hub id)".into())
                 })?;
                 let opts = LoadOptions { device, kind, config: None, interpolation: cfg.interpolation };
-                let model = Dinov2::load_with(spec, &opts).map_err(|e| TrainError::Other(format!("backbone.weights `{spec}`: {e}")))?;
+                let model = Dinov2::load_with(spec, &opts).map_err(|e| Error::Other(format!("backbone.weights `{spec}`: {e}")))?;
                 if cfg.layer == Layer::Normed && !model.config().final_norm {
-                    return Err(TrainError::Other(format!("backbone.layer = \"normed\" but `{spec}` has no final norm (`norm.*`)")));
+                    return Err(Error::Other(format!("backbone.layer = \"normed\" but `{spec}` has no final norm (`norm.*`)")));
                 }
                 Ok(Backbone::Dinov2 { model: Box::new(model), layer: cfg.layer, normalize })
             }
@@ -175,7 +175,7 @@ impl Backbone {
         }
         let ((h, w), (_, patch)) = (size, self.dims());
         if h % patch != 0 || w % patch != 0 {
-            return Err(TrainError::Other(format!("frames {h}×{w} are not a multiple of the backbone patch {patch}")));
+            return Err(Error::Other(format!("frames {h}×{w} are not a multiple of the backbone patch {patch}")));
         }
         Ok((h / patch, w / patch))
     }
@@ -189,11 +189,11 @@ impl Backbone {
             return self.forward(&frames.view([s[0] * s[1], 3, s[3], s[4]]));
         };
         if clips.refs.len() != clips.b {
-            return Err(TrainError::Data(format!("{} clips but {} clip references: the feature cache needs shard clips", clips.b, clips.refs.len())));
+            return Err(Error::Data(format!("{} clips but {} clip references: the feature cache needs shard clips", clips.b, clips.refs.len())));
         }
         let (mut tokens, mut keys) = (Vec::with_capacity(clips.b), Vec::new());
         for r in &clips.refs {
-            let f = cache.frames(&r.dataset, &r.camera, r.episode, &r.frames).map_err(|e| TrainError::Data(e.to_string()))?;
+            let f = cache.frames(&r.dataset, &r.camera, r.episode, &r.frames).map_err(|e| Error::Data(e.to_string()))?;
             tokens.push(f.features);
             keys.extend(f.keys);
         }
@@ -211,11 +211,11 @@ impl Backbone {
             }
             Backbone::Dinov2 { model, layer, normalize } => {
                 let x = if *normalize { preprocess::normalize_imagenet(frames) } else { frames.shallow_clone() };
-                let out = model.forward(&x).map_err(|e| TrainError::Other(format!("DINOv2 backbone: {e}")))?;
-                let tokens = out.layer(*layer).map_err(|e| TrainError::Other(e.to_string()))?.to_kind(Kind::Float);
+                let out = model.forward(&x).map_err(|e| Error::Other(format!("DINOv2 backbone: {e}")))?;
+                let tokens = out.layer(*layer).map_err(|e| Error::Other(e.to_string()))?.to_kind(Kind::Float);
                 Ok(Features { tokens, keys: out.keys.to_kind(Kind::Float) })
             }
-            Backbone::Cache(_) => Err(TrainError::Other("a feature-cache backbone has no pixel path: use `Backbone::features` with shard clips".into())),
+            Backbone::Cache(_) => Err(Error::Other("a feature-cache backbone has no pixel path: use `Backbone::features` with shard clips".into())),
         })
     }
 }

@@ -1,7 +1,7 @@
 //! `spotlight bench train`: timed optimizer steps of a config in a throw-away run directory, and the
 //! shapes an equivalent PyTorch step needs (tests/python/bench_train_reference.py).
 use super::backbone::Backbone;
-use super::{PretrainConfig, Result, RunOptions, TrainError, Trainer, io_dims};
+use super::{PretrainConfig, Result, RunOptions, Error, Trainer, io_dims};
 use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
@@ -36,7 +36,7 @@ pub fn bench_train(cfg: &PretrainConfig, device: tch::Device, steps: u64) -> Res
     }
     let dt = start.elapsed().as_secs_f64();
     let reference = reference_spec(cfg, &t.backbone, clips_per_step)?;
-    std::fs::remove_dir_all(&dir).map_err(|e| TrainError::io(&dir, e))?;
+    std::fs::remove_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
     Ok(TrainBench { steps_per_s: steps.max(1) as f64 / dt, clips_per_s: clips / dt, reference })
 }
 

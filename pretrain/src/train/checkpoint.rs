@@ -4,7 +4,7 @@
 //! the directory is renamed into place and the parent fsynced; `state.json` is written last, so a
 //! directory without it is never considered. A killed save therefore leaves only an ignored temp dir and
 //! the previous checkpoint stays the newest complete one.
-use super::error::{Result, TorchContext, TrainError};
+use crate::error::{Error, Result, TorchContext};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -19,7 +19,7 @@ pub fn checkpoints_dir(run_dir: &Path) -> PathBuf {
 }
 
 fn fsync(path: &Path) -> Result<()> {
-    File::open(path).and_then(|f| f.sync_all()).map_err(|e| TrainError::io(path, e))
+    File::open(path).and_then(|f| f.sync_all()).map_err(|e| Error::io(path, e))
 }
 
 /// Writes one checkpoint and prunes old ones down to `keep`. Returns its directory.
@@ -32,13 +32,13 @@ pub fn save(
     keep: usize,
 ) -> Result<PathBuf> {
     let root = checkpoints_dir(run_dir);
-    std::fs::create_dir_all(&root).map_err(|e| TrainError::io(&root, e))?;
+    std::fs::create_dir_all(&root).map_err(|e| Error::io(&root, e))?;
     let name = format!("step-{step:08}");
     let tmp = root.join(format!(".{name}.tmp-{}", std::process::id()));
     if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(|e| TrainError::io(&tmp, e))?;
+        std::fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
     }
-    std::fs::create_dir(&tmp).map_err(|e| TrainError::io(&tmp, e))?;
+    std::fs::create_dir(&tmp).map_err(|e| Error::io(&tmp, e))?;
     for (file, tensors) in [(MODEL_FILE, model), (OPTIM_FILE, optim)] {
         let path = tmp.join(file);
         let cpu: Vec<(String, Tensor)> = tensors.iter().map(|(n, t)| (n.clone(), t.to_device(tch::Device::Cpu).contiguous())).collect();
@@ -46,15 +46,15 @@ pub fn save(
         fsync(&path)?;
     }
     let state_path = tmp.join(STATE_FILE);
-    let text = serde_json::to_vec_pretty(state).map_err(|e| TrainError::ckpt(&state_path, e.to_string()))?;
-    std::fs::write(&state_path, text).map_err(|e| TrainError::io(&state_path, e))?;
+    let text = serde_json::to_vec_pretty(state).map_err(|e| Error::ckpt(&state_path, e.to_string()))?;
+    std::fs::write(&state_path, text).map_err(|e| Error::io(&state_path, e))?;
     fsync(&state_path)?;
     fsync(&tmp)?;
     let dst = root.join(&name);
     if dst.exists() {
-        std::fs::remove_dir_all(&dst).map_err(|e| TrainError::io(&dst, e))?;
+        std::fs::remove_dir_all(&dst).map_err(|e| Error::io(&dst, e))?;
     }
-    std::fs::rename(&tmp, &dst).map_err(|e| TrainError::io(&dst, e))?;
+    std::fs::rename(&tmp, &dst).map_err(|e| Error::io(&dst, e))?;
     fsync(&root)?;
     prune(&root, keep)?;
     Ok(dst)
@@ -67,10 +67,10 @@ pub fn list(run_dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
     let entries = match std::fs::read_dir(&root) {
         Ok(e) => e,
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(out),
-        Err(e) => return Err(TrainError::io(&root, e)),
+        Err(e) => return Err(Error::io(&root, e)),
     };
     for entry in entries {
-        let entry = entry.map_err(|e| TrainError::io(&root, e))?;
+        let entry = entry.map_err(|e| Error::io(&root, e))?;
         let name = entry.file_name().to_string_lossy().into_owned();
         if let Some(step) = name.strip_prefix("step-").and_then(|s| s.parse::<u64>().ok()) {
             if entry.path().join(STATE_FILE).is_file() {
@@ -92,7 +92,7 @@ fn prune(root: &Path, keep: usize) -> Result<()> {
     let all = list(run_dir)?;
     let n = all.len().saturating_sub(keep);
     for (_, p) in all.into_iter().take(n) {
-        std::fs::remove_dir_all(&p).map_err(|e| TrainError::io(&p, e))?;
+        std::fs::remove_dir_all(&p).map_err(|e| Error::io(&p, e))?;
     }
     Ok(())
 }
@@ -109,13 +109,13 @@ pub fn load(dir: &Path) -> Result<Loaded> {
     let read = |file: &str| -> Result<BTreeMap<String, Tensor>> {
         let path = dir.join(file);
         if !path.is_file() {
-            return Err(TrainError::ckpt(dir, format!("missing {file}")));
+            return Err(Error::ckpt(dir, format!("missing {file}")));
         }
         Ok(Tensor::read_safetensors(&path).ctx(|| format!("reading {}", path.display()))?.into_iter().collect())
     };
     let state_path = dir.join(STATE_FILE);
-    let text = std::fs::read(&state_path).map_err(|e| TrainError::io(&state_path, e))?;
-    let state = serde_json::from_slice(&text).map_err(|e| TrainError::ckpt(&state_path, e.to_string()))?;
+    let text = std::fs::read(&state_path).map_err(|e| Error::io(&state_path, e))?;
+    let state = serde_json::from_slice(&text).map_err(|e| Error::ckpt(&state_path, e.to_string()))?;
     Ok(Loaded { dir: dir.to_path_buf(), model: read(MODEL_FILE)?, optim: read(OPTIM_FILE)?, state })
 }
 
@@ -124,5 +124,5 @@ pub fn resolve(path: &Path) -> Result<PathBuf> {
     if path.join(STATE_FILE).is_file() {
         return Ok(path.to_path_buf());
     }
-    latest(path)?.ok_or_else(|| TrainError::ckpt(path, "no complete checkpoint (checkpoints/step-*/state.json) found"))
+    latest(path)?.ok_or_else(|| Error::ckpt(path, "no complete checkpoint (checkpoints/step-*/state.json) found"))
 }

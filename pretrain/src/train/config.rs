@@ -1,7 +1,7 @@
 //! The pretrain config file (`configs/pretrain/*.toml`; every key documented in docs/configs.md).
 use super::backbone::BackboneConfig;
 use super::embedded::EmbeddedConfig;
-use super::error::{Result, TrainError};
+use crate::error::{Error, Result};
 use super::synthetic::SyntheticConfig;
 use crate::losses::LossConfig;
 use crate::model::ModelConfig;
@@ -115,13 +115,13 @@ impl Default for LoopConfig {
 
 impl PretrainConfig {
     pub fn from_toml_str(text: &str, path: &Path) -> Result<Self> {
-        let cfg: Self = toml::from_str(text).map_err(|e| TrainError::Config { path: path.into(), reason: e.to_string() })?;
-        cfg.validate().map_err(|reason| TrainError::Config { path: path.into(), reason })?;
+        let cfg: Self = toml::from_str(text).map_err(|e| Error::Config { path: path.into(), reason: e.to_string() })?;
+        cfg.validate().map_err(|reason| Error::Config { path: path.into(), reason })?;
         Ok(cfg)
     }
 
     pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| TrainError::io(path, e))?;
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         Self::from_toml_str(&text, path)
     }
 

@@ -1,6 +1,6 @@
 //! What the trainer consumes, independent of where clips come from (shard clip loader or the
 //! procedural source): plain buffers plus a serialisable stream position.
-use super::error::Result;
+use crate::error::Result;
 
 /// B clips of T frames at H × W.
 #[derive(Debug, Clone, PartialEq)]

@@ -3,7 +3,7 @@
 //! into a cache directory keyed by a hash of the settings, then read through the clip loader like any
 //! other shards. Lives in pretrain (which depends on ingest; ingest depends only on shards) so the trainer,
 //! its learning test and `eval slots` all resolve `data.source = "embedded"` the same way.
-use super::error::{Result, TrainError};
+use crate::error::{Error, Result};
 use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use spotlight_ingest::fixtures::{self, FixtureConfig, Schema};
@@ -52,7 +52,7 @@ pub fn default_cache_root() -> Result<PathBuf> {
     var("SPOTLIGHT_CACHE")
         .or_else(|| var("XDG_CACHE_HOME").map(|p| p.join("spotlight")))
         .or_else(|| var("HOME").map(|p| p.join(".cache").join("spotlight")))
-        .ok_or_else(|| TrainError::Data("no cache directory for the embedded sample: set SPOTLIGHT_CACHE (or XDG_CACHE_HOME / HOME)".into()))
+        .ok_or_else(|| Error::Data("no cache directory for the embedded sample: set SPOTLIGHT_CACHE (or XDG_CACHE_HOME / HOME)".into()))
 }
 
 /// The shard roots of the sample under `cache_root`, generating them first if absent. Returns the roots
@@ -60,19 +60,19 @@ pub fn default_cache_root() -> Result<PathBuf> {
 /// place only when complete, so a killed run never leaves a directory that looks usable.
 pub fn ensure(cfg: &EmbeddedConfig, cache_root: &Path) -> Result<(Vec<String>, bool)> {
     if cfg.schemas.is_empty() || cfg.episodes == 0 {
-        return Err(TrainError::Data("data.embedded: schemas and episodes must be non-empty".into()));
+        return Err(Error::Data("data.embedded: schemas and episodes must be non-empty".into()));
     }
     let dir = cache_root.join(format!("embedded-{}", cfg.key()));
     let roots = |d: &Path| cfg.schemas.iter().map(|s| d.join("shards").join(s.name()).display().to_string()).collect::<Vec<_>>();
     if dir.is_dir() {
         return Ok((roots(&dir), false));
     }
-    std::fs::create_dir_all(cache_root).map_err(|e| TrainError::io(cache_root, e))?;
+    std::fs::create_dir_all(cache_root).map_err(|e| Error::io(cache_root, e))?;
     let tmp = cache_root.join(format!(".embedded-{}.tmp-{}", cfg.key(), std::process::id()));
     if tmp.exists() {
-        std::fs::remove_dir_all(&tmp).map_err(|e| TrainError::io(&tmp, e))?;
+        std::fs::remove_dir_all(&tmp).map_err(|e| Error::io(&tmp, e))?;
     }
-    let err = |e: spotlight_ingest::Error| TrainError::Data(format!("generating the embedded sample in {}: {e}", tmp.display()));
+    let err = |e: spotlight_ingest::Error| Error::Data(format!("generating the embedded sample in {}: {e}", tmp.display()));
     for schema in &cfg.schemas {
         let rlds = tmp.join("rlds").join(schema.name());
         let fx = FixtureConfig {
@@ -93,13 +93,13 @@ pub fn ensure(cfg: &EmbeddedConfig, cache_root: &Path) -> Result<(Vec<String>, b
     }
     // The shards are all the trainer reads; the TFRecords were only the ingest input.
     let rlds = tmp.join("rlds");
-    std::fs::remove_dir_all(&rlds).map_err(|e| TrainError::io(&rlds, e))?;
-    std::fs::write(tmp.join("settings.json"), serde_json::to_vec_pretty(cfg).unwrap_or_default()).map_err(|e| TrainError::io(&tmp, e))?;
+    std::fs::remove_dir_all(&rlds).map_err(|e| Error::io(&rlds, e))?;
+    std::fs::write(tmp.join("settings.json"), serde_json::to_vec_pretty(cfg).unwrap_or_default()).map_err(|e| Error::io(&tmp, e))?;
     if let Err(e) = std::fs::rename(&tmp, &dir) {
         // Another process finished the same sample first: use its copy.
         let _ = std::fs::remove_dir_all(&tmp);
         if !dir.is_dir() {
-            return Err(TrainError::io(&dir, e));
+            return Err(Error::io(&dir, e));
         }
         return Ok((roots(&dir), false));
     }

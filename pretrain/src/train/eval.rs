@@ -2,7 +2,7 @@
 //! ground-truth instance masks of held-out clips, next to two trivial baselines.
 use super::backbone::Backbone;
 use super::config::PretrainConfig;
-use super::error::{Result, TrainError};
+use crate::error::{Error, Result};
 use super::{checkpoint, forward, io_dims, load_weights, make_source, rng};
 use crate::metrics::SlotMetrics;
 use crate::model::SlotModel;
@@ -66,7 +66,7 @@ fn stripes(k: i64, t: usize, h: usize, w: usize) -> Vec<u16> {
 pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     let dir = checkpoint::resolve(&opts.checkpoint)?;
     let ck = checkpoint::load(&dir)?;
-    let mut cfg: PretrainConfig = serde_json::from_value(ck.state["config"].clone()).map_err(|e| TrainError::ckpt(&dir, format!("config: {e}")))?;
+    let mut cfg: PretrainConfig = serde_json::from_value(ck.state["config"].clone()).map_err(|e| Error::ckpt(&dir, format!("config: {e}")))?;
     if !opts.shards.is_empty() {
         cfg.data.source = super::config::DataSource::Shards;
         cfg.data.shards = opts.shards.clone();
@@ -89,14 +89,14 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     let (_vs0, untrained) = build(None)?;
     let k = opts.num_slots.unwrap_or(cfg.model.num_slots);
     if k < 1 {
-        return Err(TrainError::Other(format!("--num-slots {k} must be ≥ 1")));
+        return Err(Error::Other(format!("--num-slots {k} must be ≥ 1")));
     }
     let mut src = make_source(&cfg, true)?;
     let mut noise_rng = rng::Pcg::seed_from_u64(EVAL_NOISE_SEED);
     let (mut m, mut u, mut s, mut sa) = (SlotMetrics::default(), SlotMetrics::default(), SlotMetrics::default(), SlotMetrics::default());
     for _ in 0..opts.batches.max(1) {
         let clips = src.next_clips()?;
-        let gt = clips.masks.as_ref().ok_or_else(|| TrainError::Data("evaluation needs ground-truth masks; the data source has none".into()))?;
+        let gt = clips.masks.as_ref().ok_or_else(|| Error::Data("evaluation needs ground-truth masks; the data source has none".into()))?;
         let noise = rng::normal_tensor(&mut noise_rng, &[clips.b as i64, k, cfg.model.slot_dim]);
         let plane = clips.t * clips.h * clips.w;
         let base = stripes(k, clips.t, clips.h, clips.w);
@@ -120,7 +120,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
 pub fn write_viz(checkpoint_path: &Path, out: &Path, num_slots: Option<i64>, clips: usize, device: Device) -> Result<Vec<PathBuf>> {
     let dir = checkpoint::resolve(checkpoint_path)?;
     let ck = checkpoint::load(&dir)?;
-    let mut cfg: PretrainConfig = serde_json::from_value(ck.state["config"].clone()).map_err(|e| TrainError::ckpt(&dir, format!("config: {e}")))?;
+    let mut cfg: PretrainConfig = serde_json::from_value(ck.state["config"].clone()).map_err(|e| Error::ckpt(&dir, format!("config: {e}")))?;
     cfg.data.synthetic.batch_size = clips.max(1);
     cfg.data.loader.batch_size = clips.max(1);
     let backbone = Backbone::for_run(&cfg, device, Kind::Float)?;

@@ -2,7 +2,7 @@
 //! with scalar summaries. Written by hand (prost derive + crc32c) because the maintained crates either
 //! pull in old prost or are unmaintained (rust-crates.md §1c); checked with tensorboard's
 //! `EventFileLoader` in tests/python/test_pretrain_tensorboard.py.
-use super::error::{Result, TrainError};
+use crate::error::{Error, Result};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -46,11 +46,11 @@ pub struct EventWriter {
 
 impl EventWriter {
     pub fn create(dir: &Path) -> Result<Self> {
-        std::fs::create_dir_all(dir).map_err(|e| TrainError::io(dir, e))?;
+        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
         let now = wall_time();
         let host = std::env::var("HOSTNAME").unwrap_or_else(|_| "localhost".into());
         let path = dir.join(format!("events.out.tfevents.{}.{host}.{}", now as u64, std::process::id()));
-        let file = std::fs::File::create(&path).map_err(|e| TrainError::io(&path, e))?;
+        let file = std::fs::File::create(&path).map_err(|e| Error::io(&path, e))?;
         let mut w = Self { path, file };
         w.write(&Event { wall_time: now, step: 0, file_version: Some("brain.Event:2".into()), summary: None })?;
         Ok(w)
@@ -69,7 +69,7 @@ impl EventWriter {
         rec.extend_from_slice(&masked_crc(&len).to_le_bytes());
         rec.extend_from_slice(&data);
         rec.extend_from_slice(&masked_crc(&data).to_le_bytes());
-        self.file.write_all(&rec).and_then(|_| self.file.flush()).map_err(|e| TrainError::io(&self.path, e))
+        self.file.write_all(&rec).and_then(|_| self.file.flush()).map_err(|e| Error::io(&self.path, e))
     }
 }
 

@@ -7,7 +7,6 @@ pub mod checkpoint;
 pub mod config;
 pub mod data;
 pub mod embedded;
-pub mod error;
 pub mod eval;
 pub mod events;
 pub mod rng;
@@ -15,7 +14,7 @@ pub mod shards;
 pub mod synthetic;
 
 pub use config::PretrainConfig;
-pub use error::{Result, TrainError};
+pub use crate::error::{Error, Result};
 
 use crate::losses;
 use crate::model::{IoDims, ModelOutput, SlotModel};
@@ -127,7 +126,7 @@ pub struct Trainer {
 
 impl Trainer {
     pub fn new(cfg: PretrainConfig, opts: RunOptions) -> Result<Self> {
-        cfg.validate().map_err(|reason| TrainError::Config { path: "config".into(), reason })?;
+        cfg.validate().map_err(|reason| Error::Config { path: "config".into(), reason })?;
         if cfg.train.threads > 0 {
             tch::set_num_threads(cfg.train.threads as i32);
         }
@@ -141,10 +140,10 @@ impl Trainer {
             }
         };
         let run_dir = opts.run_dir.clone();
-        std::fs::create_dir_all(&run_dir).map_err(|e| TrainError::io(&run_dir, e))?;
+        std::fs::create_dir_all(&run_dir).map_err(|e| Error::io(&run_dir, e))?;
         let existing = checkpoint::latest(&run_dir)?;
         if existing.is_some() && !opts.resume {
-            return Err(TrainError::Other(format!(
+            return Err(Error::Other(format!(
                 "{} already holds checkpoints; pass --resume to continue it or choose another --out",
                 run_dir.display()
             )));
@@ -163,7 +162,7 @@ impl Trainer {
         let events = events::EventWriter::create(&run_dir)?;
         let mut t = Self { cfg, opts, vs, model, backbone, opt, rng, source, kind, events };
         let cfg_path = run_dir.join("config.json");
-        let text = serde_json::to_vec_pretty(&t.cfg).map_err(|e| TrainError::Other(e.to_string()))?;
+        let text = serde_json::to_vec_pretty(&t.cfg).map_err(|e| Error::Other(e.to_string()))?;
         write_atomic(&cfg_path, &text)?;
         if let Some(dir) = existing {
             t.restore(&dir)?;
@@ -181,14 +180,14 @@ impl Trainer {
 
     fn restore(&mut self, dir: &Path) -> Result<()> {
         let ck = checkpoint::load(dir)?;
-        let saved: PretrainConfig = serde_json::from_value(ck.state["config"].clone()).map_err(|e| TrainError::ckpt(dir, format!("config: {e}")))?;
+        let saved: PretrainConfig = serde_json::from_value(ck.state["config"].clone()).map_err(|e| Error::ckpt(dir, format!("config: {e}")))?;
         if saved.model != self.cfg.model || saved.backbone != self.cfg.backbone || saved.loss != self.cfg.loss {
-            return Err(TrainError::ckpt(dir, "the checkpoint's model/backbone/loss config differs from the one given"));
+            return Err(Error::ckpt(dir, "the checkpoint's model/backbone/loss config differs from the one given"));
         }
         load_weights(&mut self.vs, &ck.model, dir)?;
-        let step = ck.state["step"].as_u64().ok_or_else(|| TrainError::ckpt(dir, "state.json has no `step`"))?;
-        self.opt.load_state(step, &ck.optim).map_err(|r| TrainError::ckpt(dir, r))?;
-        self.rng = serde_json::from_value(ck.state["rng"].clone()).map_err(|e| TrainError::ckpt(dir, format!("rng: {e}")))?;
+        let step = ck.state["step"].as_u64().ok_or_else(|| Error::ckpt(dir, "state.json has no `step`"))?;
+        self.opt.load_state(step, &ck.optim).map_err(|r| Error::ckpt(dir, r))?;
+        self.rng = serde_json::from_value(ck.state["rng"].clone()).map_err(|e| Error::ckpt(dir, format!("rng: {e}")))?;
         self.source.restore(&ck.state["data"])?;
         truncate_metrics(&self.opts.run_dir.join("metrics.jsonl"), step)?;
         Ok(())
@@ -225,7 +224,7 @@ impl Trainer {
             if self.cfg.loss.similarity_weight > 0.0 && batch.t >= 2 {
                 let ls = losses::similarity_ce(&out.recon, &feats.keys, self.model.io.feature_dim, self.cfg.loss.similarity_temperature);
                 ls_v = ls.double_value(&[]);
-                loss = loss + ls * self.cfg.loss.similarity_weight;
+                loss += ls * self.cfg.loss.similarity_weight;
             }
             (loss / accum as f64).backward();
             lf_sum += lf.double_value(&[]);
@@ -237,11 +236,11 @@ impl Trainer {
         let step = self.opt.step + 1;
         let last_good = || checkpoint::latest(&self.opts.run_dir).ok().flatten().map(|p| p.display().to_string()).unwrap_or_else(|| "none".into());
         if !loss.is_finite() {
-            return Err(TrainError::NonFinite { step, what: "loss", value: loss, last_good: last_good() });
+            return Err(Error::NonFinite { step, what: "loss", value: loss, last_good: last_good() });
         }
         let grad_norm = self.opt.clip();
         if !grad_norm.is_finite() {
-            return Err(TrainError::NonFinite { step, what: "gradient norm", value: grad_norm, last_good: last_good() });
+            return Err(Error::NonFinite { step, what: "gradient norm", value: grad_norm, last_good: last_good() });
         }
         let lr = self.opt.step();
         let dt = t0.elapsed().as_secs_f64().max(1e-9);
@@ -277,14 +276,14 @@ impl Trainer {
 
     fn log(&mut self, r: &StepReport) -> Result<()> {
         let path = self.opts.run_dir.join("metrics.jsonl");
-        let mut line = serde_json::to_string(r).map_err(|e| TrainError::Other(e.to_string()))?;
+        let mut line = serde_json::to_string(r).map_err(|e| Error::Other(e.to_string()))?;
         line.push('\n');
         std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(&path)
             .and_then(|mut f| f.write_all(line.as_bytes()))
-            .map_err(|e| TrainError::io(&path, e))?;
+            .map_err(|e| Error::io(&path, e))?;
         self.events.scalars(
             r.step,
             &[("loss/total", r.loss), ("loss/feature", r.loss_feature), ("loss/similarity", r.loss_similarity), ("lr", r.lr), ("grad_norm", r.grad_norm), ("clips_per_s", r.clips_per_s)],
@@ -311,13 +310,13 @@ pub fn load_weights(vs: &mut nn::VarStore, tensors: &BTreeMap<String, Tensor>, p
     let mut missing: Vec<String> = vars.keys().filter(|k| !tensors.contains_key(*k)).cloned().collect();
     missing.sort();
     if !missing.is_empty() {
-        return Err(TrainError::ckpt(path, format!("missing keys: {}", missing.join(", "))));
+        return Err(Error::ckpt(path, format!("missing keys: {}", missing.join(", "))));
     }
     tch::no_grad(|| {
         for (name, mut var) in vars {
             let src = &tensors[&name];
             if src.size() != var.size() {
-                return Err(TrainError::ckpt(path, format!("`{name}` has shape {:?}, model expects {:?}", src.size(), var.size())));
+                return Err(Error::ckpt(path, format!("`{name}` has shape {:?}, model expects {:?}", src.size(), var.size())));
             }
             var.copy_(&src.to_kind(var.kind()).to_device(var.device()));
         }
@@ -328,9 +327,9 @@ pub fn load_weights(vs: &mut nn::VarStore, tensors: &BTreeMap<String, Tensor>, p
 /// Temp file + fsync + rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = path.with_extension(format!("tmp-{}", std::process::id()));
-    let mut f = std::fs::File::create(&tmp).map_err(|e| TrainError::io(&tmp, e))?;
-    f.write_all(bytes).and_then(|_| f.sync_all()).map_err(|e| TrainError::io(&tmp, e))?;
-    std::fs::rename(&tmp, path).map_err(|e| TrainError::io(path, e))
+    let mut f = std::fs::File::create(&tmp).map_err(|e| Error::io(&tmp, e))?;
+    f.write_all(bytes).and_then(|_| f.sync_all()).map_err(|e| Error::io(&tmp, e))?;
+    std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e))
 }
 
 /// On resume, drops metrics lines logged after the checkpoint (they will be logged again).

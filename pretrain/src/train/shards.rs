@@ -1,6 +1,6 @@
 //! Clips from Spotlight shard roots through `spotlight_shards::loader::ClipLoader`.
 use super::data::{ClipRef, ClipSource, Clips};
-use super::error::{Result, TrainError};
+use crate::error::{Error, Result};
 use spotlight_shards::Location;
 use spotlight_shards::loader::{ClipLoader, LoaderConfig, LoaderState, OutputKind, Subset};
 
@@ -15,7 +15,7 @@ impl ShardSource {
     /// reads no frames (training from a feature cache).
     pub fn new(config: &LoaderConfig, roots: &[String], holdout: bool, pixels: bool) -> Result<Self> {
         if roots.is_empty() {
-            return Err(TrainError::Data("data.source = \"shards\" but no shard roots (data.shards or --shards)".into()));
+            return Err(Error::Data("data.source = \"shards\" but no shard roots (data.shards or --shards)".into()));
         }
         let mut config = config.clone();
         config.output = if pixels { OutputKind::F32 } else { OutputKind::None };
@@ -27,9 +27,9 @@ impl ShardSource {
         }
         let roots = roots
             .iter()
-            .map(|r| Location::parse(r).map_err(|e| TrainError::Data(format!("shard root {r}: {e}"))))
+            .map(|r| Location::parse(r).map_err(|e| Error::Data(format!("shard root {r}: {e}"))))
             .collect::<Result<Vec<_>>>()?;
-        let loader = ClipLoader::new(config.clone(), &roots, None).map_err(|e| TrainError::Data(e.to_string()))?;
+        let loader = ClipLoader::new(config.clone(), &roots, None).map_err(|e| Error::Data(e.to_string()))?;
         Ok(Self { config, roots, loader })
     }
 }
@@ -39,12 +39,12 @@ impl ClipSource for ShardSource {
         let b = self
             .loader
             .next_batch()
-            .ok_or_else(|| TrainError::Data("the clip loader stopped".into()))?
-            .map_err(|e| TrainError::Data(e.to_string()))?;
+            .ok_or_else(|| Error::Data("the clip loader stopped".into()))?
+            .map_err(|e| Error::Data(e.to_string()))?;
         let frames = match (self.config.output, b.frames_f32) {
             (OutputKind::None, _) => Vec::new(),
             (_, Some(f)) => f,
-            (_, None) => return Err(TrainError::Data("the clip loader returned no f32 frames".into())),
+            (_, None) => return Err(Error::Data("the clip loader returned no f32 frames".into())),
         };
         let refs = b
             .meta
@@ -59,8 +59,8 @@ impl ClipSource for ShardSource {
     }
 
     fn restore(&mut self, state: &serde_json::Value) -> Result<()> {
-        let s: LoaderState = serde_json::from_value(state.clone()).map_err(|e| TrainError::Data(format!("loader state: {e}")))?;
-        self.loader = ClipLoader::restore(self.config.clone(), &self.roots, None, s).map_err(|e| TrainError::Data(e.to_string()))?;
+        let s: LoaderState = serde_json::from_value(state.clone()).map_err(|e| Error::Data(format!("loader state: {e}")))?;
+        self.loader = ClipLoader::restore(self.config.clone(), &self.roots, None, s).map_err(|e| Error::Data(e.to_string()))?;
         Ok(())
     }
 }

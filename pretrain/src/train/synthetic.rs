@@ -3,7 +3,7 @@
 //! one integer (exact resume) and held-out clips never overlap training ones. Used by unit tests and
 //! as a data source that needs no files; real runs read shards through the clip loader.
 use super::data::{ClipSource, Clips};
-use super::error::{Result, TrainError};
+use crate::error::{Error, Result};
 use super::rng::Pcg;
 use rand::{Rng, SeedableRng};
 use serde::{Deserialize, Serialize};
@@ -51,7 +51,7 @@ pub struct SyntheticSource {
 impl SyntheticSource {
     pub fn new(cfg: &SyntheticConfig, split: Split) -> Result<Self> {
         if cfg.resolution < 8 || cfg.clip_len == 0 || cfg.batch_size == 0 || cfg.min_objects == 0 || cfg.max_objects < cfg.min_objects || cfg.max_objects > 254 {
-            return Err(TrainError::Data(format!("data.synthetic: invalid sizes {cfg:?}")));
+            return Err(Error::Data(format!("data.synthetic: invalid sizes {cfg:?}")));
         }
         Ok(Self { cfg: cfg.clone(), split, next_clip: 0 })
     }
@@ -129,7 +129,7 @@ impl ClipSource for SyntheticSource {
         self.next_clip = state
             .get("next_clip")
             .and_then(|v| v.as_u64())
-            .ok_or_else(|| TrainError::Data(format!("synthetic source state {state} has no `next_clip`")))?;
+            .ok_or_else(|| Error::Data(format!("synthetic source state {state} has no `next_clip`")))?;
         Ok(())
     }
 }

@@ -87,7 +87,7 @@ fn non_finite_loss_stops_and_keeps_last_good_checkpoint() {
     });
     let err = t.run(6, |_| {}).unwrap_err();
     match &err {
-        TrainError::NonFinite { step, last_good, .. } => {
+        Error::NonFinite { step, last_good, .. } => {
             assert_eq!(*step, 4);
             assert!(last_good.ends_with("step-00000003"), "{last_good}");
         }
