@@ -115,7 +115,7 @@ fn full_size_vitb14_matches_hf() {
 fn unsupported_pickles_fail_with_a_conversion_hint_and_bf16_files_load_as_f32() {
     let dir = reference("small");
     for (file, hint) in [("legacy.pth", "legacy (pre-1.6, non-zip) torch pickle"), ("nested.ckpt", "need a one-time conversion")] {
-        let err = Dinov2::load(dir.join(file).to_str().unwrap(), tch::Device::Cpu, tch::Kind::Float).err().expect(file).to_string();
+        let err = Dinov2::load(dir.join(file).to_str().unwrap(), tch::Device::Cpu, tch::Kind::Float).expect_err(file).to_string();
         assert!(err.contains(hint) && err.contains(file) && !err.contains("Exception raised from"), "{err}");
     }
     // bf16 weights are copied into the fp32 VarStore (not `set_data`), so the model stays fp32.

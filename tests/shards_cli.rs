@@ -4,8 +4,7 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 fn spotlight(args: &[&str]) -> Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_spotlight")).args(args).output().expect("run spotlight");
-    out
+    Command::new(env!("CARGO_BIN_EXE_spotlight")).args(args).output().expect("run spotlight")
 }
 
 fn ok(args: &[&str]) -> String {

@@ -22,7 +22,7 @@ pub struct Encoded {
 
 enum Frozen {
     Color(ColorPatches),
-    Dinov2(Dinov2),
+    Dinov2(Box<Dinov2>),
 }
 
 /// A loaded encoder. Not `Sync` (tch tensors): use it from one thread.
@@ -166,11 +166,11 @@ fn build_backbone(spec: &BackboneSpec, tensors: &mut BTreeMap<String, Tensor>, s
                 let weights = if rel.exists() { rel.display().to_string() } else { spec.weights.clone() };
                 // Architecture inferred from the referenced file (it may carry the final norm); the rule is ours.
                 let opts = LoadOptions { device, kind: Kind::Float, config: None, interpolation: Some(spec.interpolation) };
-                return Ok(Frozen::Dinov2(Dinov2::load_with(&weights, &opts)?));
+                return Ok(Frozen::Dinov2(Box::new(Dinov2::load_with(&weights, &opts)?)));
             }
             let model = Dinov2::from_config_random(cfg, 0, device)?;
             copy_strict(&model.var_store().variables(), tensors, BACKBONE_PREFIX, source)?;
-            Ok(Frozen::Dinov2(model))
+            Ok(Frozen::Dinov2(Box::new(model)))
         }
     }
 }

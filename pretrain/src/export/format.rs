@@ -196,10 +196,10 @@ impl ExportModel {
             Some(p) => p.n_heads,
             None => dec.n_heads,
         };
-        if let Some(p) = &self.predictor {
-            if p.hidden_dim.is_some_and(|h| h != 4 * d) {
-                return Err(format!("predictor.hidden_dim {:?} != 4 × slot dim {}", p.hidden_dim, 4 * d));
-            }
+        if let Some(p) = &self.predictor
+            && p.hidden_dim.is_some_and(|h| h != 4 * d)
+        {
+            return Err(format!("predictor.hidden_dim {:?} != 4 × slot dim {}", p.hidden_dim, 4 * d));
         }
         let (gh, gw) = self.grid();
         let p = gh * gw;

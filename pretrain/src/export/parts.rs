@@ -62,10 +62,10 @@ impl Parts {
         }
         let path = dir.join(WEIGHTS_FILE);
         let loaded = st_io::read(&path)?;
-        if let Some(v) = loaded.metadata.get("format_version") {
-            if v != &FORMAT_VERSION.to_string() {
-                return Err(Error::format(&path, format!("header format_version {v} != {FORMAT_VERSION}")));
-            }
+        if let Some(v) = loaded.metadata.get("format_version")
+            && v != &FORMAT_VERSION.to_string()
+        {
+            return Err(Error::format(&path, format!("header format_version {v} != {FORMAT_VERSION}")));
         }
         Ok(Self { spec: doc.model, tensors: loaded.tensors.into_iter().collect(), training: doc.training, source: dir.to_path_buf() })
     }

@@ -72,10 +72,10 @@ pub fn list(run_dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
     for entry in entries {
         let entry = entry.map_err(|e| Error::io(&root, e))?;
         let name = entry.file_name().to_string_lossy().into_owned();
-        if let Some(step) = name.strip_prefix("step-").and_then(|s| s.parse::<u64>().ok()) {
-            if entry.path().join(STATE_FILE).is_file() {
-                out.push((step, entry.path()));
-            }
+        if let Some(step) = name.strip_prefix("step-").and_then(|s| s.parse::<u64>().ok())
+            && entry.path().join(STATE_FILE).is_file()
+        {
+            out.push((step, entry.path()));
         }
     }
     out.sort();

@@ -10,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// Top level of a pretrain config.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Default, Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PretrainConfig {
     /// Seed of the model initialisation and the slot-noise stream (data seeds live under `[data]`).
@@ -29,19 +29,6 @@ pub struct PretrainConfig {
     pub train: LoopConfig,
 }
 
-impl Default for PretrainConfig {
-    fn default() -> Self {
-        Self {
-            seed: 0,
-            data: DataConfig::default(),
-            backbone: BackboneConfig::default(),
-            model: ModelConfig::default(),
-            loss: LossConfig::default(),
-            optim: OptimConfig::default(),
-            train: LoopConfig::default(),
-        }
-    }
-}
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
