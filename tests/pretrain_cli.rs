@@ -102,7 +102,7 @@ fn sigterm_then_resume_equals_uninterrupted_run() {
     assert_eq!(r["step"], 300);
     assert_eq!(r["num_slots"], 3);
     assert_eq!(r["model"]["clips"], 4);
-    for m in ["model", "untrained", "stripes"] {
+    for m in ["model", "untrained", "stripes", "patch_oracle"] {
         for key in ["fg_ari", "mbo", "video_fg_ari"] {
             let v = r[m][key].as_f64().unwrap();
             assert!((-1.0..=1.0).contains(&v), "{m}.{key} = {v}");

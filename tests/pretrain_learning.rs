@@ -14,8 +14,10 @@ use tch::Device;
 /// Asserted: the feature loss falls below half its initial value (mean of the first vs last 20 steps, measured 0.0099 → 0.00074), and the
 /// decoder masks' FG-ARI beats the trivial baseline of the same architecture untrained (same seed, same
 /// slot noise, same clips) by ≥ 0.10 (measured 0.222 vs 0.044; mBO 0.061 vs 0.032). Printed, not asserted:
-/// K vertical stripes score higher (FG-ARI 0.441: the fixtures' small objects are spread across the frame),
-/// so this shows learning, not object discovery at the level of a long GPU run (docs/configs.md).
+/// the ceiling of masks on this 8×8 grid (the truth pooled to it) scores FG-ARI 0.254 / mBO 0.339, and K
+/// vertical stripes 0.441 / 0.077 (FG-ARI ignores the background, so a partition that never gives object
+/// edges to a background slot beats even the truth on this grid). mBO says the masks are still far from
+/// object masks: learning, not object discovery at the level of a long GPU run (docs/configs.md).
 #[test]
 fn tiny_config_learns_on_the_embedded_sample() {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/pretrain/tiny.toml");

@@ -39,9 +39,9 @@ pub fn run(c: Command) -> super::Exit {
         return Ok(std::process::ExitCode::SUCCESS);
     }
     println!("checkpoint {} (step {}), K = {}, {} held-out clips", r.checkpoint.display(), r.step, r.num_slots, r.model.clips);
-    println!("{:<24} {:>8} {:>8} {:>12}", "", "FG-ARI", "mBO", "video FG-ARI");
-    for (name, m) in [("model (decoder masks)", &r.model), ("model (slot attention)", &r.slot_attention), ("untrained model", &r.untrained), ("K vertical stripes", &r.stripes)] {
-        println!("{name:<24} {:>8.4} {:>8.4} {:>12.4}", m.fg_ari, m.mbo, m.video_fg_ari);
+    println!("{:<32} {:>8} {:>8} {:>12}", "", "FG-ARI", "mBO", "video FG-ARI");
+    for (name, m) in [("model (decoder masks)", &r.model), ("model (slot attention)", &r.slot_attention), ("untrained model", &r.untrained), ("K vertical stripes", &r.stripes), ("truth pooled to the patch grid", &r.patch_oracle)] {
+        println!("{name:<32} {:>8.4} {:>8.4} {:>12.4}", m.fg_ari, m.mbo, m.video_fg_ari);
     }
     Ok(std::process::ExitCode::SUCCESS)
 }

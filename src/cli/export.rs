@@ -139,8 +139,7 @@ pub fn run_bench(a: BenchArgs) -> super::Exit {
     let encoder = Encoder::open(&dir, device)?;
     let spec = encoder.spec();
     let [h, w] = spec.input.resolution;
-    tch::manual_seed(0);
-    let clips = tch::Tensor::rand([a.batch, a.frames, 3, h, w], (tch::Kind::Float, tch::Device::Cpu));
+    let clips = spotlight_pretrain::seeded(0, || tch::Tensor::rand([a.batch, a.frames, 3, h, w], (tch::Kind::Float, tch::Device::Cpu)));
     let noise = inputs::slot_noise(0, a.batch, spec.slots.num_slots, spec.slots.dim);
     encoder.encode(&clips, &noise)?; // warm-up
     let t0 = std::time::Instant::now();

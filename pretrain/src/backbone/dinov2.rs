@@ -194,8 +194,7 @@ impl Dinov2 {
 
     /// Random weights (tch default inits, tokens ~ N(0, 0.02)) from `seed`: for tests and tiny CPU runs.
     pub fn from_config_random(cfg: Dinov2Config, seed: i64, device: Device) -> Result<Self> {
-        tch::manual_seed(seed);
-        let mut m = Self::build(cfg, device)?;
+        let mut m = crate::seeded(seed, || Self::build(cfg, device))?;
         m.vs.freeze();
         Ok(m)
     }
@@ -413,7 +412,7 @@ mod tests {
     #[test]
     fn shapes_chunking_and_native_grid() {
         let mut m = Dinov2::from_config_random(tiny(), 0, Device::Cpu).unwrap();
-        let x = Tensor::randn([5, 3, 56, 42], tch::kind::FLOAT_CPU);
+        let x = crate::seeded(0, || Tensor::randn([5, 3, 56, 42], tch::kind::FLOAT_CPU));
         let a = m.forward(&x).unwrap();
         assert_eq!(a.prenorm.size(), [5, 12, 32]);
         assert_eq!(a.keys.size(), [5, 12, 32]);

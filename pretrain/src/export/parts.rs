@@ -149,9 +149,8 @@ impl Parts {
     /// Random weights for `spec` (the trainer's initialisation, seeded): tests, benchmarks, smoke runs.
     pub fn random(spec: ExportModel, seed: i64) -> Result<Self> {
         let (cfg, io) = spec.to_trainer().map_err(Error::Input)?;
-        tch::manual_seed(seed);
         let vs = tch::nn::VarStore::new(Device::Cpu);
-        let _model = crate::model::SlotModel::new(&vs.root(), &cfg, io);
+        crate::seeded(seed, || crate::model::SlotModel::new(&vs.root(), &cfg, io));
         let mut tensors: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();
         let b = &spec.backbone;
         match b.kind {

@@ -45,8 +45,7 @@ fn tiny_parts() -> Parts {
 }
 
 fn frames() -> Tensor {
-    tch::manual_seed(3);
-    Tensor::rand([2, 3, 3, 16, 16], (Kind::Float, Device::Cpu))
+    crate::seeded(3, || Tensor::rand([2, 3, 3, 16, 16], (Kind::Float, Device::Cpu)))
 }
 
 #[test]

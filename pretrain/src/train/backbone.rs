@@ -245,7 +245,7 @@ mod tests {
         crate::backbone::st_io::write(&path, &named, Default::default()).unwrap();
         let backbone = BackboneConfig { kind: BackboneKind::Dinov2, weights: Some(path.display().to_string()), ..Default::default() };
         let mut run = PretrainConfig { backbone, ..Default::default() };
-        let x = Tensor::rand([2, 3, 28, 28], tch::kind::FLOAT_CPU);
+        let x = crate::seeded(0, || Tensor::rand([2, 3, 28, 28], tch::kind::FLOAT_CPU));
         let synthetic = Backbone::for_run(&run, Device::Cpu, Kind::Float).unwrap().forward(&x).unwrap();
         let direct = m.forward(&preprocess::normalize_imagenet(&x)).unwrap();
         assert_eq!(synthetic.tokens.size(), [2, 4, 64]);

@@ -40,6 +40,9 @@ pub struct EvalReport {
     pub untrained: SlotMetrics,
     /// A fixed partition of the frame into K vertical stripes of equal width.
     pub stripes: SlotMetrics,
+    /// The ceiling of masks on this patch grid: the ground truth itself, average-pooled to the grid and
+    /// resized back like the model's masks (small objects lose their edges to the background).
+    pub patch_oracle: SlotMetrics,
 }
 
 /// Decoder masks (B, T, K, P) on a `grid` → per-pixel argmax labels (B·T·H·W) after a bilinear resize
@@ -51,6 +54,15 @@ pub fn masks_to_labels(masks: &Tensor, grid: (i64, i64), size: (i64, i64)) -> Ve
     let up = m.upsample_bilinear2d([size.0, size.1], false, None, None);
     let idx = up.argmax(1, false).to_kind(Kind::Int64).flatten(0, -1);
     Vec::<i64>::try_from(&idx).unwrap_or_default().into_iter().map(|v| v as u16).collect()
+}
+
+/// Ground-truth ids [B, T, H, W] → their one-hot average-pooled to `grid`, as masks (B, T, C, P).
+fn pooled_truth(gt: &[u8], b: usize, t: usize, size: (i64, i64), grid: (i64, i64)) -> Tensor {
+    let classes = gt.iter().copied().max().unwrap_or(0) as i64 + 1;
+    let ids = Tensor::from_slice(gt).to_kind(Kind::Int64).view([(b * t) as i64, size.0, size.1]);
+    let onehot = ids.one_hot(classes).permute([0, 3, 1, 2]).to_kind(Kind::Float);
+    let pooled = onehot.adaptive_avg_pool2d([grid.0, grid.1]);
+    pooled.view([b as i64, t as i64, classes, grid.0 * grid.1])
 }
 
 fn stripes(k: i64, t: usize, h: usize, w: usize) -> Vec<u16> {
@@ -77,9 +89,8 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     let backbone = Backbone::for_run(&cfg, opts.device, Kind::Float)?;
     let (io, grid) = io_dims(&cfg, &backbone)?;
     let build = |weights: Option<&Path>| -> Result<(nn::VarStore, SlotModel)> {
-        tch::manual_seed(cfg.seed as i64);
         let mut vs = nn::VarStore::new(opts.device);
-        let model = SlotModel::new(&vs.root(), &cfg.model, io);
+        let model = crate::seeded(cfg.seed as i64, || SlotModel::new(&vs.root(), &cfg.model, io));
         if weights.is_some() {
             load_weights(&mut vs, &ck.model, &dir)?;
         }
@@ -93,7 +104,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     }
     let mut src = make_source(&cfg, true)?;
     let mut noise_rng = rng::Pcg::seed_from_u64(EVAL_NOISE_SEED);
-    let (mut m, mut u, mut s, mut sa) = (SlotMetrics::default(), SlotMetrics::default(), SlotMetrics::default(), SlotMetrics::default());
+    let (mut m, mut u, mut s, mut sa, mut oracle): (SlotMetrics, SlotMetrics, SlotMetrics, SlotMetrics, SlotMetrics) = Default::default();
     for _ in 0..opts.batches.max(1) {
         let clips = src.next_clips()?;
         let gt = clips.masks.as_ref().ok_or_else(|| Error::Data("evaluation needs ground-truth masks; the data source has none".into()))?;
@@ -109,11 +120,13 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
                 acc.add_clip(&gt[i * plane..(i + 1) * plane], &labels[i * plane..(i + 1) * plane], clips.t);
             }
         }
+        let truth = masks_to_labels(&pooled_truth(gt, clips.b, clips.t, size, grid), grid, size);
         for i in 0..clips.b {
             s.add_clip(&gt[i * plane..(i + 1) * plane], &base, clips.t);
+            oracle.add_clip(&gt[i * plane..(i + 1) * plane], &truth[i * plane..(i + 1) * plane], clips.t);
         }
     }
-    Ok(EvalReport { checkpoint: dir, step, num_slots: k, model: m, slot_attention: sa, untrained: u, stripes: s })
+    Ok(EvalReport { checkpoint: dir, step, num_slots: k, model: m, slot_attention: sa, untrained: u, stripes: s, patch_oracle: oracle })
 }
 
 /// `spotlight viz`: mask pictures of `clips` held-out clips into `out`. Returns the files written.
@@ -137,4 +150,28 @@ pub fn write_viz(checkpoint_path: &Path, out: &Path, num_slots: Option<i64>, cli
     let name = format!("step-{:08}", ck.state["step"].as_u64().unwrap_or(0));
     crate::viz::write_pictures(out, &name, &batch, &labels, clips)?;
     Ok(vec![out.join(format!("{name}.png")), out.join(format!("{name}.gif"))])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The patch oracle is the truth itself when the grid is the pixel grid, and loses small objects'
+    /// edges on a coarser one.
+    #[test]
+    fn patch_oracle_is_exact_at_pixel_resolution() {
+        // One 4×4 frame: background, a 2×2 object (id 1) and a one-pixel object (id 2).
+        let gt: Vec<u8> = vec![0, 0, 0, 0, 0, 1, 1, 0, 0, 1, 1, 0, 0, 0, 0, 2];
+        let score = |grid: (i64, i64)| {
+            let labels = masks_to_labels(&pooled_truth(&gt, 1, 1, (4, 4), grid), grid, (4, 4));
+            let mut m = SlotMetrics::default();
+            m.add_clip(&gt, &labels, 1);
+            (labels, m.fg_ari)
+        };
+        let (labels, ari) = score((4, 4));
+        assert_eq!(labels, gt.iter().map(|&v| v as u16).collect::<Vec<_>>());
+        assert!((ari - 1.0).abs() < 1e-12, "{ari}");
+        let (labels, _) = score((2, 2));
+        assert_eq!(labels[15], 0, "a one-pixel object vanishes on a 2×2 grid");
+    }
 }

@@ -152,9 +152,8 @@ impl Trainer {
         let (io, _) = io_dims(&cfg, &backbone)?;
         // Seeded after the backbone is loaded, so the slot model's initial weights do not depend on whether
         // loading drew random numbers (a live DINOv2 and its feature cache give the same model).
-        tch::manual_seed(cfg.seed as i64);
         let vs = nn::VarStore::new(opts.device);
-        let model = SlotModel::new(&vs.root(), &cfg.model, io);
+        let model = crate::seeded(cfg.seed as i64, || SlotModel::new(&vs.root(), &cfg.model, io));
         let params: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();
         let opt = AdamW::new(&cfg.optim, params);
         let rng = rng::Pcg::seed_from_u64(cfg.seed);
