@@ -398,29 +398,26 @@ pub struct CachedFrames {
     pub keys: Option<Tensor>,
 }
 
-/// One chunk file held in memory by the reader.
-struct LoadedChunk {
-    index: usize,
-    features: Tensor,
-    cls: Tensor,
-    keys: Option<Tensor>,
-}
-
 impl std::fmt::Debug for FeatureCache {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("FeatureCache").field("root", &self.root).field("frames", &self.manifest.frames).finish()
     }
 }
 
-/// Read side of the cache: features for (dataset, camera, episode, frames). Holds the last chunk it read,
-/// so sequential access reads each chunk once. Not `Sync` (tch tensors); open one per thread.
+/// Read side of the cache: features for (dataset, camera, episode, frames). Reads only the rows asked for
+/// (positioned reads into the chunk files, headers parsed once per chunk), so the random episode order of a
+/// training batch costs T rows per clip, not a chunk. Not `Sync`; open one per thread.
 pub struct FeatureCache {
     root: PathBuf,
     manifest: CacheManifest,
     /// (dataset, camera, episode) → (chunk, first row, frames)
     index: HashMap<(String, String, u64), (usize, usize, usize)>,
-    current: RefCell<Option<LoadedChunk>>,
+    /// Open chunk files by chunk index (at most `MAX_OPEN_CHUNKS`).
+    readers: RefCell<HashMap<usize, st_io::RowReader>>,
 }
+
+/// Open chunk files kept by a reader (file descriptors; the OS page cache holds the data).
+const MAX_OPEN_CHUNKS: usize = 256;
 
 impl FeatureCache {
     pub fn open(root: &Path) -> Result<Self> {
@@ -438,7 +435,7 @@ impl FeatureCache {
                 row += n as usize;
             }
         }
-        Ok(Self { root: root.to_path_buf(), manifest, index, current: RefCell::new(None) })
+        Ok(Self { root: root.to_path_buf(), manifest, index, readers: RefCell::new(HashMap::new()) })
     }
 
     pub fn manifest(&self) -> &CacheManifest {
@@ -460,18 +457,18 @@ impl FeatureCache {
         if let Some(&f) = frames.iter().find(|&&f| f < 0 || f as usize >= len) {
             return Err(Error::Cache { path: self.root.display().to_string(), reason: format!("frame {f} out of range: episode {episode} has {len} frames") });
         }
-        let mut cur = self.current.borrow_mut();
-        if cur.as_ref().map(|c| c.index) != Some(chunk) {
-            let rel = &self.manifest.chunks[chunk].path;
-            let path = self.root.join(rel);
-            let mut loaded = st_io::read(&path)?;
-            let keys = if self.manifest.config.keys { Some(loaded.take(&path, "keys")?) } else { None };
-            *cur = Some(LoadedChunk { index: chunk, features: loaded.take(&path, "features")?, cls: loaded.take(&path, "cls")?, keys });
+        let mut readers = self.readers.borrow_mut();
+        if !readers.contains_key(&chunk) {
+            if readers.len() >= MAX_OPEN_CHUNKS {
+                readers.clear();
+            }
+            readers.insert(chunk, st_io::RowReader::open(&self.root.join(&self.manifest.chunks[chunk].path))?);
         }
-        let c = cur.as_ref().ok_or_else(|| Error::Cache { path: self.root.display().to_string(), reason: "chunk not loaded".into() })?;
-        let rows = Tensor::from_slice(&frames.iter().map(|f| start as i64 + f).collect::<Vec<_>>());
-        let pick = |t: &Tensor| t.index_select(0, &rows).to_kind(Kind::Float);
-        Ok(CachedFrames { features: pick(&c.features), cls: pick(&c.cls), keys: c.keys.as_ref().map(pick) })
+        let reader = &readers[&chunk];
+        let rows: Vec<i64> = frames.iter().map(|f| start as i64 + f).collect();
+        let pick = |name: &str| reader.rows(name, &rows).map(|t| t.to_kind(Kind::Float));
+        let keys = if self.manifest.config.keys { Some(pick("keys")?) } else { None };
+        Ok(CachedFrames { features: pick("features")?, cls: pick("cls")?, keys })
     }
 }
 

@@ -121,8 +121,13 @@ pub fn read(path: &Path) -> Result<Loaded> {
 
 /// Only the metadata (reads the header, not the tensors).
 pub fn read_metadata(path: &Path) -> Result<HashMap<String, String>> {
-    use std::io::Read;
     let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+    read_metadata_of(path, &read_header(&mut f, path)?)
+}
+
+/// The 8-byte length and the JSON header of an open safetensors file.
+fn read_header(f: &mut std::fs::File, path: &Path) -> Result<Vec<u8>> {
+    use std::io::Read;
     let mut len = [0u8; 8];
     f.read_exact(&mut len).map_err(|e| Error::io(path, e))?;
     let n = u64::from_le_bytes(len);
@@ -132,7 +137,64 @@ pub fn read_metadata(path: &Path) -> Result<HashMap<String, String>> {
     let mut buf = len.to_vec();
     buf.resize(8 + n as usize, 0);
     f.read_exact(&mut buf[8..]).map_err(|e| Error::io(path, e))?;
-    read_metadata_of(path, &buf)
+    Ok(buf)
+}
+
+/// Rows (first-dimension slices) of the tensors of one safetensors file, read with positioned reads: the
+/// header is parsed once, and random access into a large file touches only the rows asked for. (The
+/// safetensors crate parses headers only from a buffer holding the whole file.)
+pub struct RowReader {
+    path: std::path::PathBuf,
+    file: std::fs::File,
+    tensors: HashMap<String, RowEntry>,
+}
+
+struct RowEntry {
+    kind: Kind,
+    shape: Vec<i64>,
+    /// File offset of the first row.
+    start: u64,
+    row_bytes: usize,
+}
+
+impl RowReader {
+    pub fn open(path: &Path) -> Result<Self> {
+        let mut file = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
+        let header = read_header(&mut file, path)?;
+        let entries: HashMap<String, serde_json::Value> =
+            serde_json::from_slice(&header[8..]).map_err(|e| Error::format(path, format!("safetensors header: {e}")))?;
+        let file_len = file.metadata().map_err(|e| Error::io(path, e))?.len();
+        let mut tensors = HashMap::new();
+        for (name, v) in entries.into_iter().filter(|(n, _)| n != "__metadata__") {
+            let info: safetensors::tensor::TensorInfo = serde_json::from_value(v).map_err(|e| Error::format(path, format!("`{name}`: {e}")))?;
+            let kind = kind_of(info.dtype).ok_or_else(|| Error::format(path, format!("`{name}`: unsupported dtype {:?}", info.dtype)))?;
+            let (begin, end) = info.data_offsets;
+            let rows = info.shape.first().copied().unwrap_or(1).max(1);
+            if header.len() as u64 + end as u64 > file_len || end < begin || (end - begin) % rows != 0 {
+                return Err(Error::format(path, format!("`{name}`: data offsets {begin}..{end} do not fit the file ({file_len} bytes)")));
+            }
+            let shape = info.shape.iter().map(|&d| d as i64).collect();
+            tensors.insert(name, RowEntry { kind, shape, start: header.len() as u64 + begin as u64, row_bytes: (end - begin) / rows });
+        }
+        Ok(Self { path: path.to_path_buf(), file, tensors })
+    }
+
+    /// `rows` of tensor `name` as a CPU tensor (len(rows), shape[1..]).
+    pub fn rows(&self, name: &str, rows: &[i64]) -> Result<Tensor> {
+        use std::os::unix::fs::FileExt;
+        let e = self.tensors.get(name).ok_or_else(|| Error::format(&self.path, format!("no tensor `{name}`")))?;
+        let n = e.shape.first().copied().unwrap_or(1);
+        let mut data = vec![0u8; rows.len() * e.row_bytes];
+        for (&r, dst) in rows.iter().zip(data.chunks_mut(e.row_bytes.max(1))) {
+            if r < 0 || r >= n {
+                return Err(Error::format(&self.path, format!("`{name}`: row {r} out of range (0..{n})")));
+            }
+            self.file.read_exact_at(dst, e.start + r as u64 * e.row_bytes as u64).map_err(|err| Error::io(&self.path, err))?;
+        }
+        let mut shape = vec![rows.len() as i64];
+        shape.extend(e.shape.iter().skip(1));
+        Tensor::f_from_data_size(&data, &shape, e.kind).ctx(|| format!("{}: rows of `{name}`", self.path.display()))
+    }
 }
 
 fn read_metadata_of(path: &Path, bytes: &[u8]) -> Result<HashMap<String, String>> {
@@ -146,4 +208,30 @@ fn read_metadata_of(path: &Path, bytes: &[u8]) -> Result<HashMap<String, String>
     // Only `__metadata__` is decoded here; tensor entries are ignored by serde.
     let h: Header = serde_json::from_slice(header).map_err(|e| Error::format(path, format!("safetensors header: {e}")))?;
     Ok(h.metadata)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn row_reader_reads_exactly_the_rows_asked_for() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.safetensors");
+        let a = Tensor::arange(4 * 3 * 2, tch::kind::FLOAT_CPU).view([4, 3, 2]).to_kind(Kind::Half);
+        let b = Tensor::from_slice(&[7i64, 8, 9, 10]);
+        write(&path, &[("a", &a), ("b", &b)], HashMap::from([("k".to_string(), "v".to_string())])).unwrap();
+        let r = RowReader::open(&path).unwrap();
+        let rows = Tensor::from_slice(&[3i64, 0, 3]);
+        assert!(r.rows("a", &[3, 0, 3]).unwrap().equal(&a.index_select(0, &rows)));
+        assert!(r.rows("b", &[1]).unwrap().equal(&Tensor::from_slice(&[8i64])));
+        let err = r.rows("a", &[4]).unwrap_err().to_string();
+        assert!(err.contains("row 4 out of range (0..4)") && err.contains("t.safetensors"), "{err}");
+        assert!(r.rows("c", &[0]).unwrap_err().to_string().contains("no tensor `c`"));
+        // A truncated file is refused when opened, naming the tensor whose data is missing.
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &bytes[..bytes.len() - 4]).unwrap();
+        let err = RowReader::open(&path).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(err.contains("do not fit the file"), "{err}");
+    }
 }
