@@ -109,9 +109,9 @@ impl Parts {
             }
             TrainBackbone::Dinov2 | TrainBackbone::FeatureCache => {
                 // A cache-trained run exports the DINOv2 the cache was computed with.
-                let bb_cfg = match cfg.backbone.kind {
+                let (bb_cfg, cache_sha) = match cfg.backbone.kind {
                     TrainBackbone::FeatureCache => cache_backbone(&cfg, &dir)?,
-                    _ => cfg.backbone.clone(),
+                    _ => (cfg.backbone.clone(), None),
                 };
                 // The exported encoder reconstructs pre-norm tokens (it drops the final norm).
                 if bb_cfg.layer != Layer::Prenorm {
@@ -123,6 +123,13 @@ impl Parts {
                 let Backbone::Dinov2 { model, .. } = &bb else {
                     return Err(Error::format(&dir, "backbone.kind = dinov2 built another backbone"));
                 };
+                if let Some(want) = cache_sha {
+                    let sha = crate::features::weights_sha256(model)?;
+                    if sha != want {
+                        let (root, weights) = (cfg.backbone.cache.as_deref().unwrap_or_default(), bb_cfg.weights.as_deref().unwrap_or_default());
+                        return Err(Error::format(&dir, format!("`{weights}` is not the model the cache `{root}` was computed with (weights sha256 {sha} ≠ the cache's {want})")));
+                    }
+                }
                 let spec = dinov2_spec(model);
                 tensors.extend(dinov2_tensors(model));
                 let mean = crate::backbone::preprocess::IMAGENET_MEAN;
@@ -265,9 +272,9 @@ fn last_metrics(run_dir: &Path, step: u64) -> serde_json::Value {
 }
 
 /// The DINOv2 behind a feature-cache run: the weights, interpolation rule and layer recorded in the cache's
-/// features.json. The weights found there must be the ones the features were computed with (sha256 of the
-/// loaded parameters, as in every chunk's fingerprint).
-fn cache_backbone(cfg: &PretrainConfig, dir: &Path) -> Result<crate::train::backbone::BackboneConfig> {
+/// features.json, and the sha256 of the weights the features were computed with (from a chunk's fingerprint;
+/// only for fp32 caches, as the hash covers the dtype the model was loaded in).
+fn cache_backbone(cfg: &PretrainConfig, dir: &Path) -> Result<(crate::train::backbone::BackboneConfig, Option<String>)> {
     let root = cfg.backbone.cache.clone().unwrap_or_default();
     let cache = crate::features::FeatureCache::open(Path::new(&root)).map_err(|e| Error::format(dir, format!("backbone.cache `{root}`: {e}")))?;
     let m = cache.manifest();
@@ -278,16 +285,9 @@ fn cache_backbone(cfg: &PretrainConfig, dir: &Path) -> Result<crate::train::back
         layer: m.config.layer,
         ..Default::default()
     };
-    let model = crate::backbone::Dinov2::load_with(&m.config.backbone, &crate::backbone::LoadOptions { interpolation: Some(m.interpolation), ..Default::default() })
-        .map_err(|e| Error::format(dir, format!("the cache's backbone `{}`: {e}", m.config.backbone)))?;
-    let sha = crate::features::weights_sha256(&model).map_err(|e| Error::format(dir, e.to_string()))?;
-    if let Some(chunk) = m.chunks.first() {
-        let meta = crate::backbone::st_io::read_metadata(&Path::new(&root).join(&chunk.path)).map_err(|e| Error::format(dir, e.to_string()))?;
-        let fp: serde_json::Value = meta.get("fingerprint").and_then(|f| serde_json::from_str(f).ok()).unwrap_or_default();
-        // The hash covers the dtype as loaded: comparable only for caches computed in fp32.
-        if fp["precision"] == "Float" && fp["weights_sha256"] != sha.as_str() {
-            return Err(Error::format(dir, format!("`{}` is not the model the cache `{root}` was computed with (weights sha256 {sha} ≠ the cache's {})", m.config.backbone, fp["weights_sha256"])));
-        }
-    }
-    Ok(bb)
+    let Some(chunk) = m.chunks.first() else { return Ok((bb, None)) };
+    let meta = st_io::read_metadata(&Path::new(&root).join(&chunk.path))?;
+    let fp: serde_json::Value = meta.get("fingerprint").and_then(|f| serde_json::from_str(f).ok()).unwrap_or_default();
+    let sha = (fp["precision"] == "Float").then(|| fp["weights_sha256"].as_str().map(str::to_string)).flatten();
+    Ok((bb, sha))
 }
