@@ -102,7 +102,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<EvalReport> {
     if k < 1 {
         return Err(Error::Other(format!("--num-slots {k} must be ≥ 1")));
     }
-    let mut src = make_source(&cfg, true)?;
+    let mut src = make_source(&cfg, true, false)?;
     let mut noise_rng = rng::Pcg::seed_from_u64(EVAL_NOISE_SEED);
     let (mut m, mut u, mut s, mut sa, mut oracle): (SlotMetrics, SlotMetrics, SlotMetrics, SlotMetrics, SlotMetrics) = Default::default();
     for _ in 0..opts.batches.max(1) {
@@ -142,7 +142,7 @@ pub fn write_viz(checkpoint_path: &Path, out: &Path, num_slots: Option<i64>, cli
     let model = SlotModel::new(&vs.root(), &cfg.model, io);
     load_weights(&mut vs, &ck.model, &dir)?;
     let k = num_slots.unwrap_or(cfg.model.num_slots);
-    let batch = make_source(&cfg, true)?.next_clips()?;
+    let batch = make_source(&cfg, true, true)?.next_clips()?;
     let mut r = rng::Pcg::seed_from_u64(EVAL_NOISE_SEED);
     let noise = rng::normal_tensor(&mut r, &[batch.b as i64, k, cfg.model.slot_dim]);
     let (o, _) = tch::no_grad(|| forward(&model, &backbone, &batch, &noise, device, Kind::Float))?;

@@ -65,10 +65,10 @@ pub struct RunSummary {
     pub last: Option<StepReport>,
 }
 
-/// Builds the clip stream a config asks for (`holdout` = the held-out side, for evaluation).
-pub fn make_source(cfg: &PretrainConfig, holdout: bool) -> Result<Box<dyn ClipSource>> {
-    // Training from a feature cache needs no pixels; evaluation still reads them for the pictures.
-    let pixels = holdout || cfg.backbone.kind != backbone::BackboneKind::FeatureCache;
+/// Builds the clip stream a config asks for (`holdout` = the held-out side, for evaluation). Frames are
+/// decoded when the backbone needs them or `pictures` are drawn; a feature-cache run otherwise reads none.
+pub fn make_source(cfg: &PretrainConfig, holdout: bool, pictures: bool) -> Result<Box<dyn ClipSource>> {
+    let pixels = pictures || cfg.backbone.kind != backbone::BackboneKind::FeatureCache;
     match cfg.data.source {
         DataSource::Synthetic => {
             let split = if holdout { synthetic::Split::Holdout } else { synthetic::Split::Train };
@@ -157,7 +157,7 @@ impl Trainer {
         let params: BTreeMap<String, Tensor> = vs.variables().into_iter().collect();
         let opt = AdamW::new(&cfg.optim, params);
         let rng = rng::Pcg::seed_from_u64(cfg.seed);
-        let source = make_source(&cfg, false)?;
+        let source = make_source(&cfg, false, false)?;
         let events = events::EventWriter::create(&run_dir)?;
         let mut t = Self { cfg, opts, vs, model, backbone, opt, rng, source, kind, events };
         let cfg_path = run_dir.join("config.json");
@@ -291,7 +291,7 @@ impl Trainer {
 
     /// Mask pictures of the first held-out batch under `RUN_DIR/viz/`.
     fn write_viz(&self, step: u64) -> Result<()> {
-        let mut src = make_source(&self.cfg, true)?;
+        let mut src = make_source(&self.cfg, true, true)?;
         let clips = src.next_clips()?;
         let mut r = rng::Pcg::seed_from_u64(eval::EVAL_NOISE_SEED);
         let noise = rng::normal_tensor(&mut r, &[clips.b as i64, self.cfg.model.num_slots, self.cfg.model.slot_dim]);

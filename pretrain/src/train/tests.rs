@@ -150,6 +150,9 @@ fn training_from_the_feature_cache_matches_the_live_backbone() {
     for ((s, x), (_, y)) in a.iter().zip(&b) {
         assert!((x - y).abs() <= 1e-5 * x.abs(), "step {s}: live loss {x} vs cached {y}");
     }
+    // Scoring a cache-trained run reads its features from the cache too (the loader decodes masks only).
+    let r = evaluate(&EvalOptions { checkpoint: tmp.path().join("cached"), shards: Vec::new(), num_slots: None, batches: 1, device: Device::Cpu }).unwrap();
+    assert_eq!(r.model.clips, 2);
     // The cache-trained run exports the DINOv2 the cache names.
     let exported = crate::export::Parts::from_run(&tmp.path().join("cached")).unwrap();
     assert_eq!(exported.spec.backbone.embed_dim, 32);
