@@ -21,9 +21,8 @@ pub fn bench_train(cfg: &PretrainConfig, device: tch::Device, steps: u64) -> Res
     let _ = std::fs::remove_dir_all(&dir);
     let opts = RunOptions { run_dir: dir.clone(), device, resume: false, stop: Arc::new(AtomicBool::new(false)) };
     let mut t = Trainer::new(cfg.clone(), opts)?;
-    let mut clips_per_step = 0.0;
     for _ in 0..3 {
-        clips_per_step = t.train_step()?.clips;
+        t.train_step()?;
     }
     let start = Instant::now();
     let mut clips = 0.0;
@@ -35,18 +34,14 @@ pub fn bench_train(cfg: &PretrainConfig, device: tch::Device, steps: u64) -> Res
         tch::Cuda::synchronize(i as i64);
     }
     let dt = start.elapsed().as_secs_f64();
-    let reference = reference_spec(cfg, &t.backbone, clips_per_step)?;
+    let reference = reference_spec(cfg, &t.backbone)?;
     std::fs::remove_dir_all(&dir).map_err(|e| Error::io(&dir, e))?;
     Ok(TrainBench { steps_per_s: steps.max(1) as f64 / dt, clips_per_s: clips / dt, reference })
 }
 
-fn reference_spec(cfg: &PretrainConfig, bb: &Backbone, clips_per_step: f64) -> Result<serde_json::Value> {
+fn reference_spec(cfg: &PretrainConfig, bb: &Backbone) -> Result<serde_json::Value> {
     let (io, grid) = io_dims(cfg, bb)?;
-    let (h, w) = super::frame_size(cfg);
-    let clip_len = match cfg.data.source {
-        super::config::DataSource::Synthetic => cfg.data.synthetic.clip_len,
-        _ => cfg.data.loader.clip_len,
-    };
+    let (batch_size, clip_len, side) = super::clip_shape(cfg);
     let backbone = match bb {
         Backbone::ColorPatches(c) => serde_json::json!({"kind": "color_patches", "patch": c.patch(), "sigma": cfg.backbone.sigma, "chroma": c.chroma()}),
         Backbone::Dinov2 { model, .. } => {
@@ -57,8 +52,8 @@ fn reference_spec(cfg: &PretrainConfig, bb: &Backbone, clips_per_step: f64) -> R
         Backbone::Cache(_) => serde_json::json!({"kind": "cache"}),
     };
     Ok(serde_json::json!({
-        "batch_size": (clips_per_step as usize / cfg.optim.grad_accum.max(1)).max(1), "grad_accum": cfg.optim.grad_accum,
-        "clip_len": clip_len, "height": h, "width": w, "grid": [grid.0, grid.1],
+        "batch_size": batch_size, "grad_accum": cfg.optim.grad_accum,
+        "clip_len": clip_len, "height": side, "width": side, "grid": [grid.0, grid.1],
         "feature_dim": io.feature_dim, "precision": cfg.train.precision, "backbone": backbone,
     }))
 }

@@ -84,11 +84,16 @@ pub fn make_source(cfg: &PretrainConfig, holdout: bool, pictures: bool) -> Resul
 
 /// Frame size (H, W) the config's data source produces.
 pub fn frame_size(cfg: &PretrainConfig) -> (i64, i64) {
-    let r = match cfg.data.source {
-        DataSource::Synthetic => cfg.data.synthetic.resolution as i64,
-        DataSource::Shards | DataSource::Embedded => cfg.data.loader.resolution as i64,
-    };
+    let r = clip_shape(cfg).2 as i64;
     (r, r)
+}
+
+/// (clips per batch B, frames per clip T, frame side) of the config's data source.
+pub fn clip_shape(cfg: &PretrainConfig) -> (usize, usize, usize) {
+    match cfg.data.source {
+        DataSource::Synthetic => (cfg.data.synthetic.batch_size, cfg.data.synthetic.clip_len, cfg.data.synthetic.resolution),
+        DataSource::Shards | DataSource::Embedded => (cfg.data.loader.batch_size, cfg.data.loader.clip_len, cfg.data.loader.resolution as usize),
+    }
 }
 
 /// Model I/O sizes implied by config + backbone.
