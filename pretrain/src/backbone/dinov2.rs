@@ -223,7 +223,8 @@ impl Dinov2 {
         if let Some(rule) = opts.interpolation {
             cfg.interpolation = rule;
         }
-        let mut model = Self::build(cfg, opts.device)?;
+        // The initial values are overwritten, but building draws from the global generator: under the lock.
+        let mut model = crate::seeded(0, || Self::build(cfg, opts.device))?;
         model.copy_weights(path, tensors)?;
         model.vs.freeze();
         model.set_kind(opts.kind);

@@ -46,7 +46,7 @@ impl Encoder {
         let (cfg, io) = spec.to_trainer().map_err(|r| Error::format(&source, r))?;
         let backbone = build_backbone(&spec.backbone, &mut tensors, &source, device)?;
         let mut vs = nn::VarStore::new(device);
-        let model = SlotModel::new(&vs.root(), &cfg, io);
+        let model = crate::seeded(0, || SlotModel::new(&vs.root(), &cfg, io));
         copy_strict(&vs.variables(), &mut tensors, "", &source)?;
         if let Some(extra) = tensors.keys().next() {
             let names: Vec<&String> = tensors.keys().take(20).collect();

@@ -45,7 +45,9 @@ fn tiny_parts() -> Parts {
 }
 
 fn frames() -> Tensor {
-    crate::seeded(3, || Tensor::rand([2, 3, 3, 16, 16], (Kind::Float, Device::Cpu)))
+    // From our own generator: the same frames however other tests use libtorch's global one.
+    let mut rng = <crate::train::rng::Pcg as rand::SeedableRng>::seed_from_u64(3);
+    crate::train::rng::normal_tensor(&mut rng, &[2, 3, 3, 16, 16]).sigmoid()
 }
 
 #[test]

@@ -79,7 +79,7 @@ fn model_matches_pytorch_twin() {
         let io = read(&tmp.path().join(format!("{}.io.safetensors", c.name)));
         let dims = IoDims { feature_dim: c.feature_dim, num_patches: c.patches, sim_outputs: if c.similarity { c.patches } else { 0 } };
         let mut vs = nn::VarStore::new(Device::Cpu);
-        let model = SlotModel::new(&vs.root(), &c.cfg, dims);
+        let model = crate::seeded(0, || SlotModel::new(&vs.root(), &c.cfg, dims));
         let ours: BTreeSet<String> = vs.variables().into_keys().collect();
         let theirs: BTreeSet<String> = weights.keys().cloned().collect();
         assert_eq!(ours, theirs, "{}: key sets differ", c.name);
@@ -102,7 +102,7 @@ fn model_matches_pytorch_twin() {
         // so an exact match above is not an artefact of the comparison.
         let other = ModelConfig { gru_hidden: match c.cfg.gru_hidden { super::GruHidden::Raw => super::GruHidden::Normed, super::GruHidden::Normed => super::GruHidden::Raw }, ..c.cfg.clone() };
         let mut vs2 = nn::VarStore::new(Device::Cpu);
-        let model2 = SlotModel::new(&vs2.root(), &other, dims);
+        let model2 = crate::seeded(0, || SlotModel::new(&vs2.root(), &other, dims));
         crate::train::load_weights(&mut vs2, &weights, Path::new(c.name)).unwrap();
         let out2 = tch::no_grad(|| model2.forward(&io["features"], &io["noise"]));
         let d = (&out2.slots - &io["slots"]).abs().max().double_value(&[]);

@@ -139,7 +139,7 @@ pub fn write_viz(checkpoint_path: &Path, out: &Path, num_slots: Option<i64>, cli
     let backbone = Backbone::for_run(&cfg, device, Kind::Float)?;
     let (io, grid) = io_dims(&cfg, &backbone)?;
     let mut vs = nn::VarStore::new(device);
-    let model = SlotModel::new(&vs.root(), &cfg.model, io);
+    let model = crate::seeded(0, || SlotModel::new(&vs.root(), &cfg.model, io));
     load_weights(&mut vs, &ck.model, &dir)?;
     let k = num_slots.unwrap_or(cfg.model.num_slots);
     let batch = make_source(&cfg, true, true)?.next_clips()?;
